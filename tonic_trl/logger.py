@@ -1,0 +1,210 @@
+"""Per-epoch logging to a CSV file, the terminal, and optionally Weights & Biases.
+
+Follows Tonic's logger (stats keys expand to mean/std/min/max/size, sorted columns,
+an indented terminal table) but as a class, with crash-safe writes and resuming.
+"""
+
+import csv
+import datetime
+import io
+import os
+import sys
+import time
+
+import numpy as np
+import tqdm
+import yaml
+
+from tonic_trl.files import atomic_write_text
+
+
+def _colour(text, code, stream):
+    # Colours only on a terminal, so redirected logs stay plain text.
+    if getattr(stream, "isatty", lambda: False)():
+        return f"\033[{code}m{text}\033[0m"
+    return text
+
+
+def _format_value(value):
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return f"{value:,}"
+    if isinstance(value, (float, np.floating)):
+        return f"{value:8.3g}"
+    return str(value)
+
+
+def format_table(row, width=60):
+    """Tonic's table: one header line per key prefix, values right-aligned to `width`."""
+    lines, previous = [], []
+    for key in sorted(row):
+        parts = key.split("/")
+        parents = parts[:-1]
+        for depth in range(len(parents)):
+            # A prefix is new when it differs from the previous key's prefix at this depth.
+            if parents[: depth + 1] != previous[: depth + 1]:
+                lines.append("  " * depth + parents[depth].replace("_", " "))
+        left = "  " * len(parents) + parts[-1].replace("_", " ")
+        right = _format_value(row[key])
+        lines.append(left + right.rjust(max(width - len(left), len(right) + 1)))
+        previous = parents
+    return "\n".join(lines)
+
+
+def _to_numpy(value):
+    if hasattr(value, "detach"):  # torch tensor, without importing torch here
+        value = value.detach().cpu().numpy()
+    return np.asarray(value, dtype=np.float64).ravel()
+
+
+def _cell(value):
+    return "" if value is None else str(value)  # str(float) is repr-exact
+
+
+class Logger:
+    def __init__(self, path, config=None, width=60, wandb=False, resume=False, show_table=True):
+        self.path = os.fspath(path)
+        self.csv_path = os.path.join(self.path, "log.csv")
+        self.width = width
+        self.show_table = show_table
+        self.columns = []  # the header currently in log.csv
+        self._values, self._stats = {}, {}
+        self._bar = None
+        self._start_time = time.monotonic()
+        self._steps_origin = None
+        self._wandb_run = None
+
+        # Check before writing anything, so a refused run leaves the old one untouched.
+        exists = os.path.exists(self.csv_path) and os.path.getsize(self.csv_path) > 0
+        if exists and not resume:
+            raise FileExistsError(
+                f"{self.csv_path} already exists: pass resume=True to append to it, "
+                "or choose another path")
+        os.makedirs(self.path, exist_ok=True)
+        if exists:
+            self._read_existing_header()
+        if config is not None:
+            atomic_write_text(os.path.join(self.path, "config.yaml"),
+                              yaml.safe_dump(config, sort_keys=True))
+        if wandb:
+            try:
+                import wandb as wandb_module
+            except ImportError:
+                raise ImportError("wandb logging was asked for but wandb is not installed: "
+                                  "pip install wandb") from None
+            kwargs = {"config": config, "dir": self.path}
+            kwargs.update({} if wandb is True else dict(wandb))
+            self._wandb_run = wandb_module.init(**kwargs)
+
+    def _read_existing_header(self):
+        with open(self.csv_path, "rb+") as file:
+            data = file.read()
+            # A crash mid-append can leave a partial last line: drop it so new rows stay aligned.
+            if not data.endswith(b"\n"):
+                file.truncate(data.rfind(b"\n") + 1)
+        with open(self.csv_path, newline="") as file:
+            self.columns = next(csv.reader(file), [])
+
+    def store(self, key, value, stats=False):
+        if key not in self._values:
+            self._values[key], self._stats[key] = [], stats
+        self._values[key].append(_to_numpy(value))
+
+    def _compute_row(self):
+        row = {}
+        for key, values in self._values.items():
+            flat = np.concatenate(values)
+            if not self._stats[key]:
+                row[key] = float(flat.mean()) if flat.size else float("nan")
+                continue
+            for name, function in ("mean", np.mean), ("std", np.std), ("min", np.min), ("max", np.max):
+                row[f"{key}/{name}"] = float(function(flat)) if flat.size else float("nan")
+            row[f"{key}/size"] = float(len(values))
+        return row
+
+    def dump(self):
+        self._close_bar()  # so the table does not mix with the bar
+        values = self._compute_row()
+        columns = sorted(set(self.columns) | set(values))
+        row = {key: values.get(key) for key in columns}
+
+        if not columns:
+            pass  # nothing was ever stored: no file to write
+        elif not self.columns:
+            self._append(columns, row, header=True)
+        elif columns != self.columns:
+            self.warning(f"Logging new keys {sorted(set(columns) - set(self.columns))}")
+            self._rewrite(columns, row)
+        else:
+            self._append(columns, row, header=False)
+        self.columns = columns
+
+        if self.show_table:
+            print("\n" + format_table(row, self.width) + "\n", flush=True)
+        if self._wandb_run is not None:
+            logged = {key: value for key, value in row.items() if value is not None}
+            steps = logged.get("train/steps")
+            self._wandb_run.log(logged, step=None if steps is None else int(steps))
+        self._values, self._stats = {}, {}
+        return row
+
+    def _append(self, columns, row, header):
+        with open(self.csv_path, "a", newline="") as file:
+            writer = csv.writer(file, lineterminator="\n")
+            if header:
+                writer.writerow(columns)
+            writer.writerow([_cell(row[key]) for key in columns])
+            file.flush()
+            os.fsync(file.fileno())
+
+    def _rewrite(self, columns, row):
+        # New columns change every line, so rewrite the whole file at once or not at all.
+        with open(self.csv_path, newline="") as file:
+            old_rows = list(csv.DictReader(file))
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=columns, restval="", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(old_rows)
+        writer.writerow({key: _cell(value) for key, value in row.items()})
+        atomic_write_text(self.csv_path, text.getvalue())
+
+    def show_progress(self, steps, epoch_steps, epoch_limit, total_limit):
+        if self._steps_origin is None:
+            # Steps done before this Logger existed (resumed runs) do not count for the speed.
+            self._steps_origin = steps - epoch_steps
+        if self._bar is None:
+            self._bar = tqdm.tqdm(total=epoch_limit, file=sys.stderr, leave=False,
+                                  mininterval=0.5, dynamic_ncols=True, unit="step")
+        done = steps - self._steps_origin
+        if done > 0:
+            seconds_per_step = (time.monotonic() - self._start_time) / done
+            epoch_left = _duration(seconds_per_step * (epoch_limit - epoch_steps))
+            total_left = _duration(seconds_per_step * (total_limit - steps))
+            self._bar.set_postfix_str(f"epoch {epoch_left} total {total_left}", refresh=False)
+        self._bar.update(epoch_steps - self._bar.n)
+
+    def _close_bar(self):
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def close(self):
+        self._close_bar()
+        if self._wandb_run is not None:
+            self._wandb_run.finish()
+            self._wandb_run = None
+
+    @staticmethod
+    def log(message):
+        print(_colour(message, "1;32", sys.stdout), flush=True)
+
+    @staticmethod
+    def warning(message):
+        print(_colour("Warning: " + message, "33", sys.stdout), flush=True)
+
+    @staticmethod
+    def error(message):
+        print(_colour("Error: " + message, "31", sys.stderr), file=sys.stderr, flush=True)
+
+
+def _duration(seconds):
+    return str(datetime.timedelta(seconds=max(int(seconds), 0)))
