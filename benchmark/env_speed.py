@@ -1,0 +1,87 @@
+"""Env steps per second on HalfCheetah-v5 with random actions, as ratios to raw gymnasium.
+
+    python benchmark/env_speed.py [--steps 5000] [--rounds 5]
+
+Systems run interleaved (A B C D A B C D ...) in one process, and each ratio is
+the median over rounds, so that machine noise hits every system alike.
+"""
+
+import argparse
+import statistics
+import time
+
+import gymnasium
+import numpy as np
+import torch
+
+
+def raw_gymnasium(steps, actions):
+    env = gymnasium.make("HalfCheetah-v5")
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for index in range(steps):
+        _, _, terminated, truncated, _ = env.step(actions[index])
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def torchrl_loop(env, steps, actions):
+    """The loop a collector runs: step_and_maybe_reset with a precomputed action."""
+    workers = env.batch_size.numel()
+    actions = torch.from_numpy(actions).reshape(-1, *env.action_spec.shape)
+    tensordict = env.reset()
+    start = time.perf_counter()
+    for index in range(steps // workers):
+        tensordict["action"] = actions[index]
+        _, tensordict = env.step_and_maybe_reset(tensordict)
+    return steps // workers * workers / (time.perf_counter() - start)
+
+
+def tonic_trl_env():
+    from tonic_trl.envs import Gym
+    return Gym("HalfCheetah-v5")
+
+
+def tonic_trl_sequential():
+    from tonic_trl.envs import Gym, distribute
+    return distribute(lambda: Gym("HalfCheetah-v5"), sequential=8)
+
+
+def torchrl_gymenv():
+    """TorchRL's own route to the same behaviour: GymEnv + float + rescale + clip + step counter."""
+    from torchrl.envs import ActionScaling, ClipTransform, Compose, DoubleToFloat, GymEnv, StepCounter
+    from torchrl.envs import TransformedEnv
+    env = GymEnv("HalfCheetah-v5")
+    return TransformedEnv(env, Compose(DoubleToFloat(), StepCounter(1000), ActionScaling(),
+                                       ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0)))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--rounds", type=int, default=5)
+    arguments = parser.parse_args()
+    torch.set_num_threads(1)
+    actions = np.random.default_rng(0).uniform(-1, 1, (arguments.steps, 6)).astype(np.float32)
+    builders = {
+        "tonic_trl Gym, 1 worker": tonic_trl_env,
+        "tonic_trl distribute(sequential=8)": tonic_trl_sequential,
+        "torchrl GymEnv + transforms": torchrl_gymenv,
+    }
+    envs = {name: build() for name, build in builders.items()}
+    rates = {name: [] for name in ["raw gymnasium", *builders]}
+    for _ in range(arguments.rounds):
+        rates["raw gymnasium"].append(raw_gymnasium(arguments.steps, actions))
+        for name, env in envs.items():
+            rates[name].append(torchrl_loop(env, arguments.steps, actions))
+    baseline = rates["raw gymnasium"]
+    print(f"| system | steps/s (median) | ratio to raw gymnasium (median of per-round ratios) |")
+    print(f"|---|---|---|")
+    for name, values in rates.items():
+        ratios = [value / base for value, base in zip(values, baseline)]
+        print(f"| {name} | {statistics.median(values):,.0f} | {statistics.median(ratios):.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,122 @@
+"""DeepMind Control Suite tasks as gymnasium envs, the shape `Workers` steps.
+
+Observation dicts are flattened in the suite's own key order. Only a task
+termination is a termination: the suite's time limit is lifted, and the episode
+length is counted by `Workers`, so reaching it is a truncation. A physics error
+(MuJoCo instability) ends the episode as a termination and is written to
+`crashes.txt` in the run folder (`$TONIC_TRL_RUN_PATH`), or warned about.
+"""
+
+import os
+import warnings
+
+import gymnasium
+import numpy as np
+
+from tonic_trl.seeding import plain
+
+RUN_PATH_VARIABLE = "TONIC_TRL_RUN_PATH"
+
+
+def _import_suite():
+    # Without a display, dm_control's default GLFW backend prints errors on import.
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        from dm_control import suite
+    except ImportError as error:
+        raise ImportError("ControlSuite needs dm_control: pip install dm-control "
+                          f"({error})") from None
+    return suite
+
+
+def split_name(name):
+    """'domain-task' -> (domain, task), with a clear error for anything else."""
+    if not isinstance(name, str) or name.count("-") != 1 or name.startswith("-") or name.endswith("-"):
+        raise ValueError(f"a ControlSuite name is 'domain-task', e.g. 'walker-walk' or "
+                         f"'finger-turn_hard'; got {name!r}")
+    return tuple(name.split("-"))
+
+
+def check_task(domain, task):
+    import difflib
+    suite = _import_suite()
+    if (domain, task) not in suite.ALL_TASKS:
+        names = [f"{d}-{t}" for d, t in suite.ALL_TASKS]
+        close = difflib.get_close_matches(f"{domain}-{task}", names, n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown ControlSuite task '{domain}-{task}'{hint}")
+
+
+class ControlSuiteEnv(gymnasium.Env):
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, domain, task, task_kwargs=None, environment_kwargs=None,
+                 visualize_reward=True, render_size=(480, 640), camera_id=0):
+        suite = _import_suite()
+        check_task(domain, task)
+        self.name = f"{domain}-{task}"
+        self.environment = suite.load(domain, task, task_kwargs=task_kwargs,
+                                      environment_kwargs=environment_kwargs,
+                                      visualize_reward=visualize_reward)
+        self.step_limit = int(self.environment._step_limit)
+        self.environment._step_limit = float("inf")  # our own counter ends episodes
+        sizes = [int(np.prod(spec.shape)) for spec in self.environment.observation_spec().values()]
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (sum(sizes),), np.float32)
+        action = self.environment.action_spec()
+        self.action_space = gymnasium.spaces.Box(action.minimum.astype(np.float32),
+                                                 action.maximum.astype(np.float32), dtype=np.float32)
+        self.render_mode = "rgb_array"
+        self.render_size, self.camera_id = render_size, camera_id
+        self.last_observation = np.zeros(self.observation_space.shape, np.float32)
+
+    def _flatten(self, observation):
+        return np.concatenate([np.ravel(value) for value in observation.values()]).astype(np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self.environment.task._random = np.random.RandomState(seed)
+        time_step = self.environment.reset()
+        self.last_observation = self._flatten(time_step.observation)
+        return self.last_observation, {}
+
+    def step(self, action):
+        try:
+            time_step = self.environment.step(action)
+        except Exception as error:  # dm_control raises PhysicsError, MuJoCo its own errors
+            self._record_crash(error)
+            return np.zeros_like(self.last_observation), 0.0, True, False, {"crash": str(error)}
+        self.last_observation = self._flatten(time_step.observation)
+        task = self.environment.task
+        terminated = time_step.last() and task.get_termination(self.environment.physics) is not None
+        return self.last_observation, float(time_step.reward or 0.0), bool(terminated), False, {}
+
+    def _record_crash(self, error):
+        message = f"{self.name}: {type(error).__name__}: {error}"
+        folder = os.environ.get(RUN_PATH_VARIABLE)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+            with open(os.path.join(folder, "crashes.txt"), "a") as file:
+                file.write(message + "\n")
+        warnings.warn(f"physics crash, episode ended as a termination: {message}")
+
+    def render(self):
+        height, width = self.render_size
+        return self.environment.physics.render(height=height, width=width, camera_id=self.camera_id)
+
+    def tonic_get_state(self):
+        physics = self.environment.physics
+        return {"rng": plain(self.environment.task.random.get_state()),
+                "physics": {"state": physics.get_state().tolist(), "time": float(physics.data.time),
+                            "step_count": int(self.environment._step_count)}}
+
+    def tonic_set_state(self, state):
+        version, key, position, has_gauss, gauss = state["rng"]
+        self.environment.task.random.set_state((version, np.asarray(key, np.uint32), position, has_gauss, gauss))
+        physics = self.environment.physics
+        if not hasattr(self.environment, "_reset_next_step") or self.environment._reset_next_step:
+            self.environment.reset()  # dm_control refuses to step before a first reset
+        with physics.reset_context():
+            physics.set_state(np.asarray(state["physics"]["state"]))
+        physics.data.time = state["physics"]["time"]
+        self.environment._step_count = state["physics"]["step_count"]

@@ -1,0 +1,34 @@
+"""`distribute`: one batched env of W = parallel x sequential workers."""
+
+from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
+
+from tonic_trl.envs.env import TonicEnv
+from tonic_trl.envs.workers import ParallelWorkers, Workers
+
+
+def distribute(builder, parallel=1, sequential=1):
+    """Builds `parallel` worker processes, each stepping `sequential` envs in turn.
+
+    `builder` is a callable that returns one env (e.g. `lambda: Gym("Hopper-v5")`).
+    The result has batch size [W] and steps synchronously. tonic_trl envs are
+    fused into one `TonicEnv`, so W workers cost one TensorDict per step; any
+    other TorchRL env falls back to TorchRL's SerialEnv / ParallelEnv."""
+    parallel, sequential = int(parallel), int(sequential)
+    if parallel < 1 or sequential < 1:
+        raise ValueError(f"parallel and sequential must be >= 1, got {parallel} and {sequential}")
+    template = builder()
+    base = template.base_env if isinstance(template, TransformedEnv) else template
+    if not isinstance(base, TonicEnv) or base.factory is None:
+        template.close()
+        count = parallel * sequential
+        return SerialEnv(count, builder) if parallel == 1 else ParallelEnv(count, builder)
+    options = base.options
+    if parallel == 1:
+        raws = [base.workers.envs[0]] + [base.factory() for _ in range(sequential - 1)]
+        workers = Workers(raws, **options)
+    else:
+        workers = ParallelWorkers(base.factory, parallel, sequential, template=base.workers.envs[0], **options)
+    env = TonicEnv(workers, name=base.name, factory=base.factory, options=options)
+    if isinstance(template, TransformedEnv):
+        env = TransformedEnv(env, template.transform.clone())
+    return env

@@ -1,0 +1,140 @@
+"""`TonicEnv`: the TorchRL env over a numpy `Workers` core.
+
+TorchRL's GymEnv plus a transform stack costs about 1 ms a step on these CPUs
+(0.09x raw gymnasium). This env keeps the TorchRL contract (`check_env_specs`
+passes, `done = terminated | truncated`, the true final observation stays in
+("next", "observation")) but builds a single TensorDict per step for all
+workers, and resets finished workers inside the same numpy call.
+"""
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from tonic_trl import seeding
+
+
+_NOT_CARRIED = ("next", "action", "reward")
+_ENV_ENTRIES = ("observation", "step_count", "done", "terminated", "truncated")
+
+
+class TonicEnv(EnvBase):
+    """A batch of W workers (batch size [W]), or one env with batch size [] if `batched=False`.
+
+    Outputs "observation" (float32), "step_count" (the episode length so far, int64),
+    "reward", "done", "terminated" and "truncated"."""
+
+    def __init__(self, workers, name=None, batched=True, factory=None, options=None):
+        count = len(workers)
+        if not batched and count != 1:
+            raise ValueError(f"an unbatched env has one worker, not {count}")
+        super().__init__(batch_size=torch.Size([count] if batched else []))
+        self.workers = workers
+        self.name = name
+        self.factory = factory  # builds one more raw env of this kind (used by `distribute`)
+        self.options = options or {}
+        self.max_episode_steps = workers.max_episode_steps
+        self._count, self._batched = count, batched
+        self._restored = False
+        shape = self._shape = self.batch_size
+        self.observation_spec = Composite(
+            observation=Unbounded((*shape, workers.observation_size), dtype=torch.float32),
+            step_count=Unbounded((*shape, 1), dtype=torch.int64),
+            shape=shape,
+        )
+        if workers.scaled_actions:
+            low, high = -np.ones(workers.action_size), np.ones(workers.action_size)
+        else:
+            low, high = workers.action_low, workers.action_high
+        self.action_spec = Bounded(torch.as_tensor(low, dtype=torch.float32).expand(*shape, -1),
+                                   torch.as_tensor(high, dtype=torch.float32).expand(*shape, -1),
+                                   shape=(*shape, workers.action_size), dtype=torch.float32)
+        self.reward_spec = Unbounded((*shape, 1), dtype=torch.float32)
+        flag = Categorical(2, (*shape, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(),
+                                   shape=shape)
+
+    # Arrays come out of the core as [W, ...]; an unbatched env drops the W (in numpy: cheaper).
+    def _tensor(self, array):
+        return torch.from_numpy(array if self._batched else array[0])
+
+    def _root_entries(self, observations, lengths):
+        return {
+            "observation": self._tensor(observations),
+            "step_count": self._tensor(lengths.reshape(self._count, 1)),
+            "done": self._tensor(np.zeros((self._count, 1), bool)),
+            "terminated": self._tensor(np.zeros((self._count, 1), bool)),
+            "truncated": self._tensor(np.zeros((self._count, 1), bool)),
+        }
+
+    def _root(self, observations, lengths):
+        return TensorDict._new_unsafe(self._root_entries(observations, lengths), batch_size=self._shape)
+
+    def _reset(self, tensordict=None, **kwargs):
+        if self._restored:  # continue the episodes of a restored state instead of starting new ones
+            self._restored = False
+            return self._root(*self.workers.current())
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self._count).numpy()
+        observations, lengths = self.workers.reset(mask)
+        return self._root(observations, lengths)
+
+    def _next(self, tensordict, auto_reset):
+        actions = tensordict.get("action").detach()
+        actions = (actions if actions.device.type == "cpu" else actions.cpu()).numpy()
+        result = self.workers.step(actions, auto_reset=auto_reset)
+        observations, rewards, terminated, truncated, lengths = result[:5]
+        if not np.isfinite(observations).all():
+            raise FloatingPointError(f"env {self.name} returned a non-finite observation")
+        next_td = TensorDict._new_unsafe({
+            "observation": self._tensor(observations),
+            "reward": self._tensor(rewards.reshape(self._count, 1)),
+            "step_count": self._tensor(lengths.reshape(self._count, 1)),
+            "terminated": self._tensor(terminated.reshape(self._count, 1)),
+            "truncated": self._tensor(truncated.reshape(self._count, 1)),
+            "done": self._tensor((terminated | truncated).reshape(self._count, 1)),
+        }, batch_size=self._shape)
+        return next_td, result[5:], auto_reset and result[5] is not observations
+
+    def _step(self, tensordict):
+        return self._next(tensordict, auto_reset=False)[0]
+
+    def step(self, tensordict):
+        if tensordict.get("_step", None) is not None:  # partial steps: TorchRL's general path
+            return super().step(tensordict)
+        tensordict.set("next", self._step(tensordict))
+        return tensordict
+
+    def _step_and_maybe_reset(self, tensordict):
+        next_td, (observations, lengths), reset = self._next(tensordict, auto_reset=True)
+        tensordict.set("next", next_td)
+        # What step_mdp + maybe_reset would give, built in one go: the root's other
+        # entries (policy outputs, collector ids) carry over, the env's are replaced.
+        # Without a reset, the next step starts where this one ended (shared tensors, as in step_mdp).
+        entries = {key: value for key, value in tensordict.items() if key not in _NOT_CARRIED}
+        if reset:
+            entries.update(self._root_entries(observations, lengths))
+        else:
+            entries.update((key, next_td.get(key)) for key in _ENV_ENTRIES)
+        return tensordict, TensorDict._new_unsafe(entries, batch_size=self._shape)
+
+    def _set_seed(self, seed):
+        if seed is not None:
+            self.workers.seed(seeding.worker_seeds(seed, self._count))
+
+    def get_state(self):
+        """Everything needed to continue these episodes exactly (see `Workers.get_state`)."""
+        return self.workers.get_state()
+
+    def set_state(self, state):
+        """Restores a saved state; the next `reset()` continues from it instead of resetting."""
+        self.workers.set_state(state)
+        self._restored = True
+
+    def close(self, *, raise_if_closed=True):
+        if not self.is_closed:
+            self.workers.close()
+        super().close(raise_if_closed=raise_if_closed)
