@@ -1,3 +1,14 @@
 """tonic_trl: Tonic's continuous-control agents on TorchRL and TensorDict."""
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # Lazy, so that `import tonic_trl` stays cheap and `tonic_trl.Trainer` still works.
+    if name == "Trainer":
+        from tonic_trl.trainer import Trainer
+        return Trainer
+    if name in ("agents", "envs", "checkpoint", "seeding", "logger", "trainer"):
+        import importlib
+        return importlib.import_module(f"tonic_trl.{name}")
+    raise AttributeError(f"module 'tonic_trl' has no attribute {name!r}")

@@ -109,6 +109,16 @@ class Logger:
             self._values[key], self._stats[key] = [], stats
         self._values[key].append(_to_numpy(value))
 
+    def state_dict(self):
+        """The values stored since the last dump, so a mid-epoch checkpoint resumes its epoch."""
+        return {"values": {key: [array.tolist() for array in arrays] for key, arrays in self._values.items()},
+                "stats": dict(self._stats)}
+
+    def load_state_dict(self, state):
+        self._values = {key: [np.asarray(array, np.float64) for array in arrays]
+                        for key, arrays in state["values"].items()}
+        self._stats = dict(state["stats"])
+
     def _compute_row(self):
         row = {}
         for key, values in self._values.items():

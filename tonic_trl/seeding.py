@@ -13,22 +13,23 @@ import torch
 _TRAIN_WORKERS, _TEST_ENV, _AGENT = 0, 1, 2
 
 
-def _derive(seed, *key):
+def derive(seed, *key):
+    """A 32-bit seed from the stream (seed, *key); different keys never collide in practice."""
     sequence = np.random.SeedSequence(entropy=int(seed), spawn_key=key)
     return int(sequence.generate_state(1, np.uint32)[0])
 
 
 def worker_seeds(seed, count):
     """Seeds of the `count` workers of one batched env."""
-    return [_derive(seed, _TRAIN_WORKERS, index) for index in range(count)]
+    return [derive(seed, _TRAIN_WORKERS, index) for index in range(count)]
 
 
 def test_env_seed(seed):
-    return _derive(seed, _TEST_ENV)
+    return derive(seed, _TEST_ENV)
 
 
 def agent_seed(seed):
-    return _derive(seed, _AGENT)
+    return derive(seed, _AGENT)
 
 
 def seed_globals(seed):

@@ -23,11 +23,11 @@ def distribute(builder, parallel=1, sequential=1):
         count = parallel * sequential
         return SerialEnv(count, builder) if parallel == 1 else ParallelEnv(count, builder)
     options = base.options
+    template.close()  # a throwaway, as in Tonic: sharing its raw env would close it with the template
     if parallel == 1:
-        raws = [base.workers.envs[0]] + [base.factory() for _ in range(sequential - 1)]
-        workers = Workers(raws, **options)
+        workers = Workers([base.factory() for _ in range(sequential)], **options)
     else:
-        workers = ParallelWorkers(base.factory, parallel, sequential, template=base.workers.envs[0], **options)
+        workers = ParallelWorkers(base.factory, parallel, sequential, **options)
     env = TonicEnv(workers, name=base.name, factory=base.factory, options=options)
     if isinstance(template, TransformedEnv):
         env = TransformedEnv(env, template.transform.clone())

@@ -31,6 +31,7 @@ class TonicEnv(EnvBase):
         if not batched and count != 1:
             raise ValueError(f"an unbatched env has one worker, not {count}")
         super().__init__(batch_size=torch.Size([count] if batched else []))
+        self.is_closed = False  # EnvBase starts out "closed", and close() would then skip the workers
         self.workers = workers
         self.name = name
         self.factory = factory  # builds one more raw env of this kind (used by `distribute`)
@@ -129,10 +130,11 @@ class TonicEnv(EnvBase):
         """Everything needed to continue these episodes exactly (see `Workers.get_state`)."""
         return self.workers.get_state()
 
-    def set_state(self, state):
-        """Restores a saved state; the next `reset()` continues from it instead of resetting."""
+    def set_state(self, state, continue_episodes=True):
+        """Restores a saved state. With `continue_episodes`, the next `reset()` continues the
+        saved episodes instead of starting new ones."""
         self.workers.set_state(state)
-        self._restored = True
+        self._restored = continue_episodes
 
     def close(self, *, raise_if_closed=True):
         if not self.is_closed:

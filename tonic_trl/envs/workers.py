@@ -113,6 +113,7 @@ class Workers:
         self.observations = np.asarray(state["observations"], np.float32)
         self.seeds = [None] * len(self.envs)
         for env, env_saved in zip(self.envs, state["envs"]):
+            env.reset()  # gymnasium refuses to step an env never reset; the state then overrides it
             set_env_state(env, env_saved)
 
 
@@ -158,7 +159,11 @@ def _serve(connection, payload):
     make_env, count, options = cloudpickle.loads(payload)
     workers = Workers([make_env() for _ in range(count)], **options)
     while True:
-        method, args = connection.recv()
+        try:
+            method, args = connection.recv()
+        except (EOFError, KeyboardInterrupt):  # the main process is gone or interrupted
+            workers.close()
+            return
         if method == "close":
             workers.close()
             connection.close()
@@ -176,10 +181,10 @@ class ParallelWorkers:
     method that torchrl sets."""
 
     def __init__(self, make_env, groups, per_group, max_episode_steps, terminal_timeouts=False,
-                 scaled_actions=True, template=None):
+                 scaled_actions=True):
         options = dict(max_episode_steps=max_episode_steps, terminal_timeouts=terminal_timeouts,
                        scaled_actions=scaled_actions)
-        template = template or make_env()
+        template = make_env()
         local = Workers([template], **options)  # reads the spaces in this process
         self.observation_size, self.action_size = local.observation_size, local.action_size
         self.action_low, self.action_high = local.action_low, local.action_high
@@ -219,7 +224,7 @@ class ParallelWorkers:
         return np.split(np.asarray(array), self.groups)
 
     def seed(self, seeds):
-        self._call("seed", [(list(chunk),) for chunk in self._split(seeds)])
+        self._call("seed", [(chunk.tolist(),) for chunk in self._split(seeds)])  # python ints
 
     def reset(self, mask=None):
         masks = [None] * self.groups if mask is None else self._split(mask)

@@ -1,0 +1,665 @@
+"""Tests of tonic_trl.envs: specs, timeouts, time feature, action rescaling, seeding,
+bad-input errors, state save/restore and dm_control crashes."""
+
+import io
+import os
+import sys
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.envs.classic_control.pendulum import PendulumEnv
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from tonic_trl import seeding
+from tonic_trl.envs import Bullet, ControlSuite, Gym, TimeFeature, distribute
+from tonic_trl.envs.workers import Workers
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+
+
+def base_of(env):
+    return env.base_env if isinstance(env, TransformedEnv) else env
+
+
+def action_of(env, action):
+    """`action` broadcast to the env's action shape."""
+    shape = env.action_spec.shape
+    return torch.as_tensor(action, dtype=torch.float32).expand(shape).clone()
+
+
+def fixed_actions(env, steps, seed=0, scale=1.0):
+    """Reproducible actions in the agent's units, shaped like the env's action spec."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(env.action_spec.shape)
+    return [torch.as_tensor(scale * rng.uniform(-1, 1, shape), dtype=torch.float32)
+            for _ in range(steps)]
+
+
+def rollout(env, actions, td=None):
+    """Steps with step_and_maybe_reset; returns the stepped tensordicts (each with "next")
+    and the tensordict to act on next."""
+    if td is None:
+        td = env.reset()
+    steps = []
+    for action in actions:
+        td.set("action", action)
+        stepped, td = env.step_and_maybe_reset(td)
+        steps.append(stepped.clone())
+    return steps, td
+
+
+def flags(next_td):
+    return (bool(next_td["terminated"].all()), bool(next_td["truncated"].all()),
+            bool(next_td["done"].all()))
+
+
+@pytest.fixture
+def closing():
+    """Registers envs to close at the end of a test, even when it fails."""
+    envs = []
+    yield envs.append
+    for env in envs:
+        if not env.is_closed:
+            env.close()
+
+
+# ---------------------------------------------------------------------------
+# 1. TorchRL's env contract
+
+
+SPEC_BUILDERS = {
+    "Pendulum-v1": lambda: Gym("Pendulum-v1"),
+    "HalfCheetah-v5": lambda: Gym("HalfCheetah-v5"),
+    "Hopper-v5": lambda: Gym("Hopper-v5"),
+    "cartpole-balance": lambda: ControlSuite("cartpole-balance"),
+    "walker-walk": lambda: ControlSuite("walker-walk"),
+    "InvertedPendulumBulletEnv-v0": lambda: Bullet("InvertedPendulumBulletEnv-v0"),
+    "time_feature": lambda: Gym("Pendulum-v1", time_feature=True),
+    "dmc_time_feature": lambda: ControlSuite("cartpole-balance", time_feature=True,
+                                             terminal_timeouts=True),
+    "sequential3": lambda: distribute(lambda: Gym("Hopper-v5"), sequential=3),
+    "sequential2_time_feature": lambda: distribute(
+        lambda: Gym("Pendulum-v1", time_feature=True, max_episode_steps=7), sequential=2),
+}
+
+
+@pytest.mark.parametrize("name", list(SPEC_BUILDERS))
+def test_check_env_specs(name, closing):
+    env = SPEC_BUILDERS[name]()
+    closing(env)
+    check_env_specs(env, seed=0)
+    observation = env.reset()["observation"]
+    assert observation.dtype == torch.float32
+    assert set(env.full_done_spec.keys()) >= {"done", "terminated", "truncated"}
+    assert torch.equal(env.action_spec.space.low, -torch.ones(env.action_spec.shape))
+    assert torch.equal(env.action_spec.space.high, torch.ones(env.action_spec.shape))
+
+
+def test_check_env_specs_batch_shapes(closing):
+    env = distribute(lambda: ControlSuite("walker-walk"), sequential=3)
+    closing(env)
+    assert env.batch_size == torch.Size([3])
+    assert env.observation_spec["observation"].shape == torch.Size([3, 24])
+    assert env.action_spec.shape == torch.Size([3, 6])
+    check_env_specs(env, seed=0)
+
+
+def test_parallel_distribute(closing):
+    """parallel=2 x sequential=2: the contract holds, the batch is [4], and the
+    workers match a sequential=4 env with the same seed (same worker seeds)."""
+    builder = lambda: Gym("Pendulum-v1", max_episode_steps=6)  # noqa: E731
+    env = distribute(builder, parallel=2, sequential=2)
+    closing(env)
+    assert env.batch_size == torch.Size([4])
+    check_env_specs(env, seed=0)
+
+    local = distribute(builder, sequential=4)
+    closing(local)
+    actions = fixed_actions(env, 8, seed=3)
+    results = []
+    for each in (env, local):
+        each.set_seed(5)
+        steps, _ = rollout(each, actions)
+        results.append(torch.stack([step["next", "observation"] for step in steps]))
+        assert bool(steps[5]["next", "truncated"].all())
+    assert torch.equal(results[0], results[1])
+    env.close()
+    assert all(not process.is_alive() for process in base_of(env).workers.processes)
+
+
+# ---------------------------------------------------------------------------
+# 2. Timeouts and terminations
+
+
+@pytest.mark.parametrize("terminal_timeouts", [False, True])
+def test_pendulum_timeout(terminal_timeouts, closing):
+    env = Gym("Pendulum-v1", max_episode_steps=5, terminal_timeouts=terminal_timeouts)
+    closing(env)
+    assert env.max_episode_steps == 5
+    env.set_seed(0)
+    td = env.reset()
+    for step in range(1, 6):
+        td.set("action", action_of(env, 0.0))
+        td = env.step(td)
+        terminated, truncated, done = flags(td["next"])
+        assert int(td["next", "step_count"]) == step
+        if step < 5:
+            assert (terminated, truncated, done) == (False, False, False)
+        elif terminal_timeouts:
+            assert (terminated, truncated, done) == (True, False, True)
+        else:
+            assert (terminated, truncated, done) == (False, True, True)
+        td = step_mdp(td)
+
+
+def test_default_gym_limit_is_ours():
+    env = Gym("Pendulum-v1")
+    assert env.max_episode_steps == 200
+    # gymnasium's own TimeLimit is lifted: only our counter ends episodes.
+    raw = base_of(env).workers.envs[0]
+    wrapper = raw
+    while isinstance(wrapper, gymnasium.Wrapper):
+        assert not isinstance(wrapper, gymnasium.wrappers.TimeLimit)
+        wrapper = wrapper.env
+    env.close()
+
+
+def test_hopper_falling_is_terminated(closing):
+    env = Gym("Hopper-v5", max_episode_steps=1000)
+    closing(env)
+    env.set_seed(0)
+    td = env.reset()
+    for step in range(1, 1001):
+        td.set("action", action_of(env, 1.0))
+        td = env.step(td)
+        terminated, truncated, done = flags(td["next"])
+        if done:
+            break
+        td = step_mdp(td)
+    assert (terminated, truncated, done) == (True, False, True)
+    assert step < 1000
+
+
+def test_timeout_keeps_final_observation(closing):
+    env = Gym("Pendulum-v1", max_episode_steps=5)
+    closing(env)
+    env.set_seed(1)
+    steps, td = rollout(env, fixed_actions(env, 12, seed=1))
+    for index, step in enumerate(steps[:-1]):
+        following = steps[index + 1]
+        final, acted_on = step["next", "observation"], following["observation"]
+        if index in (4, 9):
+            assert bool(step["next", "truncated"])
+            assert not torch.equal(final, acted_on)
+            assert int(following["step_count"]) == 0
+        else:
+            assert not bool(step["next", "done"])
+            assert torch.equal(final, acted_on)
+    # The final observation of the episode is the state the last action led to, not a reset.
+    np.testing.assert_allclose(steps[4]["next", "observation"].numpy(),
+                               _pendulum_observation(steps[4]), rtol=0, atol=1e-5)
+
+
+def _pendulum_observation(stepped):
+    """Pendulum's observation is (cos th, sin th, thdot); rebuild it from the step before."""
+    previous = stepped["observation"].numpy().astype(np.float64)
+    theta = np.arctan2(previous[1], previous[0])
+    raw = PendulumEnv()
+    raw.reset(seed=0)
+    raw.state = np.array([theta, previous[2]])
+    u = 2.0 * float(stepped["action"].clamp(-1, 1))
+    observation, *_ = raw.step(np.array([u], np.float32))
+    return observation.astype(np.float32)
+
+
+def test_collector_truncation_bootstrap_observations(closing):
+    env = distribute(lambda: Gym("Pendulum-v1", max_episode_steps=5), sequential=2)
+    closing(env)
+    env.set_seed(2)
+    collector = Collector(env, None, frames_per_batch=24, total_frames=24)
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    assert batch.batch_size == torch.Size([2, 12])
+    truncated = batch["next", "truncated"].squeeze(-1)
+    expected = torch.zeros(12, dtype=torch.bool)
+    expected[[4, 9]] = True
+    assert torch.equal(truncated, expected.expand(2, 12))
+    assert not batch["next", "terminated"].any()
+    for worker in range(2):
+        for t in range(11):
+            final = batch["next", "observation"][worker, t]
+            following = batch["observation"][worker, t + 1]
+            if truncated[worker, t]:
+                assert not torch.equal(final, following)
+            else:
+                assert torch.equal(final, following)
+
+
+def test_control_suite_time_limit_is_truncation(closing):
+    assert ControlSuite("cartpole-balance").max_episode_steps == 1000
+    env = ControlSuite("cartpole-balance", max_episode_steps=10)
+    closing(env)
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.0)] * 10)
+    for step in steps[:-1]:
+        assert flags(step["next"]) == (False, False, False)
+    assert flags(steps[-1]["next"]) == (False, True, True)
+
+
+def test_control_suite_own_limit_is_lifted(closing):
+    """Past the suite's 1000 steps the episode goes on (no silent reset), until ours ends it."""
+    env = ControlSuite("cartpole-balance", max_episode_steps=1003)
+    closing(env)
+    workers = base_of(env).workers
+    raw = workers.envs[0].unwrapped
+    env.set_seed(0)
+    env.reset()
+    zeros = np.zeros((1, 1), np.float32)
+    for step in range(1, 1004):
+        _, _, terminated, truncated, lengths = workers.step(zeros)
+        assert not terminated.any()
+        assert bool(truncated.all()) == (step == 1003)
+    timestep = raw.environment.control_timestep()
+    assert raw.environment.physics.data.time == pytest.approx(1003 * timestep)
+
+
+# ---------------------------------------------------------------------------
+# 3. Time feature
+
+
+def test_time_feature_values(closing):
+    plain = Gym("Pendulum-v1")
+    env = Gym("Pendulum-v1", time_feature=True, max_episode_steps=4)
+    closing(plain)
+    closing(env)
+    assert isinstance(env, TransformedEnv)
+    transforms = list(env.transform) if isinstance(env.transform, Compose) else [env.transform]
+    assert any(isinstance(t, TimeFeature) for t in transforms)
+    assert env.observation_spec["observation"].shape[-1] == plain.observation_spec["observation"].shape[-1] + 1
+    env.set_seed(0)
+    steps, td = rollout(env, [action_of(env, 0.5)] * 5)
+    assert steps[0]["observation"][-1].item() == -1.0
+    assert [step["next", "observation"][-1].item() for step in steps[:4]] == [-0.5, 0.0, 0.5, 1.0]
+    assert bool(steps[3]["next", "truncated"])
+    assert steps[4]["observation"][-1].item() == -1.0  # after the auto reset
+    assert steps[4]["next", "observation"][-1].item() == -0.5
+    # The rest of the observation is the plain env's.
+    assert steps[0]["observation"].shape == torch.Size([4])
+
+
+def test_time_feature_odd_length_linear(closing):
+    env = Gym("Pendulum-v1", time_feature=True, max_episode_steps=5)
+    closing(env)
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.0)] * 5)
+    values = [steps[0]["observation"][-1].item()] + [s["next", "observation"][-1].item() for s in steps]
+    np.testing.assert_allclose(values, np.linspace(-1, 1, 6), rtol=0, atol=1e-6)
+    assert values[0] == -1.0 and values[-1] == 1.0
+
+
+def test_time_feature_distributed(closing):
+    env = distribute(lambda: Gym("Pendulum-v1", time_feature=True, max_episode_steps=4), sequential=2)
+    closing(env)
+    assert env.observation_spec["observation"].shape == torch.Size([2, 4])
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.0)] * 5)
+    assert torch.equal(steps[0]["observation"][:, -1], torch.full((2,), -1.0))
+    for index, expected in enumerate([-0.5, 0.0, 0.5, 1.0]):
+        assert torch.equal(steps[index]["next", "observation"][:, -1], torch.full((2,), expected))
+    assert bool(steps[3]["next", "truncated"].all())
+    assert torch.equal(steps[4]["observation"][:, -1], torch.full((2,), -1.0))
+
+
+def test_time_feature_with_terminal_timeouts(closing):
+    env = Gym("Pendulum-v1", time_feature=True, max_episode_steps=3, terminal_timeouts=True)
+    closing(env)
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.0)] * 3)
+    assert steps[-1]["next", "observation"][-1].item() == 1.0
+    assert flags(steps[-1]["next"]) == (True, False, True)
+
+
+# ---------------------------------------------------------------------------
+# 4. Action rescaling
+
+
+def test_workers_rescale_and_clip(closing):
+    env = Gym("Pendulum-v1")
+    closing(env)
+    workers = base_of(env).workers
+    agent = np.array([[-1.0], [1.0], [5.0], [-7.0], [0.0], [0.5], [-0.25]], np.float32)
+    expected = np.array([[-2.0], [2.0], [2.0], [-2.0], [0.0], [1.0], [-0.5]], np.float32)
+    np.testing.assert_array_equal(workers.env_actions(agent), expected)
+
+
+class _Box(gymnasium.Env):
+    """A tiny env with asymmetric action bounds that records the actions it receives."""
+
+    def __init__(self):
+        self.observation_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
+        self.action_space = gymnasium.spaces.Box(np.array([0.0, -3.0], np.float32),
+                                                 np.array([1.0, 5.0], np.float32))
+        self.received = []
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.received.append(np.array(action))
+        return np.zeros(2, np.float32), 0.0, False, False, {}
+
+
+def test_workers_rescale_asymmetric_bounds():
+    raw = _Box()
+    workers = Workers([raw], max_episode_steps=10)
+    workers.reset()
+    for action in ([-1.0, -1.0], [1.0, 1.0], [0.0, 0.0], [3.0, -9.0]):
+        workers.step(np.array([action], np.float32))
+    np.testing.assert_array_equal(np.array(raw.received),
+                                  [[0.0, -3.0], [1.0, 5.0], [0.5, 1.0], [1.0, -3.0]])
+    unscaled = Workers([_Box()], max_episode_steps=10, scaled_actions=False)
+    np.testing.assert_array_equal(unscaled.env_actions(np.array([[0.7, 4.0]], np.float32)),
+                                  np.array([[0.7, 4.0]], np.float32))
+
+
+def test_pendulum_actions_end_to_end(monkeypatch, closing):
+    received = []
+    original = PendulumEnv.step
+
+    def recording_step(self, u):
+        received.append(float(np.asarray(u).reshape(-1)[0]))
+        return original(self, u)
+
+    monkeypatch.setattr(PendulumEnv, "step", recording_step)
+    env = Gym("Pendulum-v1")
+    closing(env)
+    env.set_seed(4)
+    agent_actions = [-1.0, 1.0, 5.0, -7.0, 0.5, 0.0]
+    steps, _ = rollout(env, [action_of(env, a) for a in agent_actions])
+    assert received == [-2.0, 2.0, 2.0, -2.0, 1.0, 0.0]
+
+    # The same trajectory from a raw Pendulum, seeded as our worker is, stepped in env units.
+    raw = gymnasium.make("Pendulum-v1")
+    observation, _ = raw.reset(seed=seeding.worker_seeds(4, 1)[0])
+    np.testing.assert_array_equal(steps[0]["observation"].numpy(), observation.astype(np.float32))
+    for step, u in zip(steps, [-2.0, 2.0, 2.0, -2.0, 1.0, 0.0]):
+        observation, reward, *_ = raw.step(np.array([u], np.float32))
+        np.testing.assert_array_equal(step["next", "observation"].numpy(), observation.astype(np.float32))
+        assert step["next", "reward"].item() == pytest.approx(float(reward), rel=1e-6)
+    raw.close()
+
+
+def test_unscaled_action_spec(monkeypatch, closing):
+    received = []
+    original = PendulumEnv.step
+    monkeypatch.setattr(PendulumEnv, "step",
+                        lambda self, u: (received.append(float(np.ravel(u)[0])), original(self, u))[1])
+    env = Gym("Pendulum-v1", scaled_actions=False)
+    closing(env)
+    assert torch.equal(env.action_spec.space.low, torch.tensor([-2.0]))
+    assert torch.equal(env.action_spec.space.high, torch.tensor([2.0]))
+    check_env_specs(env, seed=0)
+    received.clear()
+    env.set_seed(0)
+    rollout(env, [action_of(env, 1.0), action_of(env, -1.5)])
+    assert received == [1.0, -1.5]
+    scaled = Gym("HalfCheetah-v5")
+    closing(scaled)
+    cheetah = Gym("HalfCheetah-v5", scaled_actions=False)
+    closing(cheetah)
+    raw_space = base_of(cheetah).workers.envs[0].action_space
+    np.testing.assert_array_equal(cheetah.action_spec.space.low.numpy(), raw_space.low)
+    np.testing.assert_array_equal(cheetah.action_spec.space.high.numpy(), raw_space.high)
+
+
+# ---------------------------------------------------------------------------
+# 5. Seeding
+
+
+def _trajectory(builder, seed, steps=30):
+    env = builder()
+    env.set_seed(seed)
+    actions = fixed_actions(env, steps, seed=11)
+    result, _ = rollout(env, actions)
+    env.close()
+    return torch.stack([result[0]["observation"]] + [step["next", "observation"] for step in result])
+
+
+@pytest.mark.parametrize("builder", [
+    lambda: Gym("HalfCheetah-v5"),
+    lambda: Gym("Pendulum-v1", max_episode_steps=12),  # crosses two seeded resets
+    lambda: ControlSuite("cartpole-balance", max_episode_steps=12),
+], ids=["HalfCheetah-v5", "Pendulum-v1", "cartpole-balance"])
+def test_same_seed_same_trajectory(builder):
+    first, second = _trajectory(builder, 7), _trajectory(builder, 7)
+    assert torch.equal(first, second)
+    assert not torch.equal(first, _trajectory(builder, 8))
+
+
+def test_reseeding_the_same_env_repeats(closing):
+    env = ControlSuite("cartpole-balance")
+    closing(env)
+    env.set_seed(3)
+    first = env.reset()["observation"]
+    rollout(env, [action_of(env, 0.3)] * 3)
+    env.set_seed(3)
+    assert torch.equal(env.reset()["observation"], first)
+
+
+def test_distributed_workers_differ(closing):
+    for builder in (lambda: Gym("HalfCheetah-v5"), lambda: ControlSuite("cartpole-balance")):
+        env = distribute(builder, sequential=3)
+        closing(env)
+        env.set_seed(0)
+        actions = [torch.zeros(env.action_spec.shape)] * 10  # same actions for all workers
+        steps, _ = rollout(env, actions)
+        observations = torch.stack([step["next", "observation"] for step in steps], 1)  # [3, T, obs]
+        for i in range(3):
+            for j in range(i + 1, 3):
+                assert not torch.equal(observations[i, 0], observations[j, 0])
+                assert not torch.equal(observations[i], observations[j])
+
+
+def test_worker_seeds():
+    zero, one = seeding.worker_seeds(0, 16), seeding.worker_seeds(1, 16)
+    assert len(set(zero)) == 16 and len(set(one)) == 16
+    assert not set(zero) & set(one)
+    assert seeding.worker_seeds(0, 16) == zero
+    assert seeding.worker_seeds(0, 4) == zero[:4]
+    for seed, workers in ((0, zero), (1, one)):
+        assert seeding.test_env_seed(seed) not in workers
+        assert seeding.test_env_seed(seed) != seeding.agent_seed(seed)
+    assert seeding.test_env_seed(0) != seeding.test_env_seed(1)
+    assert all(0 <= s < 2 ** 32 for s in zero + one)
+
+
+def test_env_uses_derived_worker_seeds(closing):
+    env = Gym("Pendulum-v1")
+    closing(env)
+    env.set_seed(9)
+    observation = env.reset()["observation"].numpy()
+    raw = gymnasium.make("Pendulum-v1")
+    expected, _ = raw.reset(seed=seeding.worker_seeds(9, 1)[0])
+    np.testing.assert_array_equal(observation, expected.astype(np.float32))
+    other, _ = raw.reset(seed=seeding.test_env_seed(9))
+    assert not np.array_equal(observation, other.astype(np.float32))
+    raw.close()
+
+
+# ---------------------------------------------------------------------------
+# 6. Bad input
+
+
+@pytest.mark.parametrize("name, match", [
+    ("HalfCheetah-v9", r"unknown gymnasium env 'HalfCheetah-v9'.*HalfCheetah-v5"),
+    ("HalfCheeta-v5", r"unknown gymnasium env 'HalfCheeta-v5'.*did you mean.*HalfCheetah-v5"),
+    ("NoSuchThing-v0", r"unknown gymnasium env 'NoSuchThing-v0'"),
+])
+def test_unknown_gym_id(name, match):
+    with pytest.raises(ValueError, match=match):
+        Gym(name)
+
+
+def test_unknown_bullet_id():
+    with pytest.raises(ValueError, match=r"unknown gymnasium env 'AntBulletEnv-v9'.*AntBulletEnv-v0"):
+        Bullet("AntBulletEnv-v9")
+
+
+@pytest.mark.parametrize("name", ["walkerwalk", "a-b-c", "-walk", "walker-", ""])
+def test_malformed_control_suite_name(name):
+    with pytest.raises(ValueError, match=r"'domain-task'.*got"):
+        ControlSuite(name)
+
+
+@pytest.mark.parametrize("name, suggestion", [("walker-wakl", "walker-walk"),
+                                              ("cartpol-balance", "cartpole-balance")])
+def test_unknown_control_suite_task(name, suggestion):
+    with pytest.raises(ValueError, match=rf"unknown ControlSuite task '{name}'.*did you mean.*{suggestion}"):
+        ControlSuite(name)
+
+
+def test_missing_dm_control(monkeypatch):
+    monkeypatch.setitem(sys.modules, "dm_control", None)
+    with pytest.raises(ImportError, match="pip install dm-control"):
+        ControlSuite("walker-walk")
+
+
+def test_missing_pybullet(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pybullet_envs_gymnasium", None)
+    with pytest.raises(ImportError, match="pip install pybullet-envs-gymnasium"):
+        Bullet("InvertedPendulumBulletEnv-v0")
+
+
+def test_bad_distribute_counts():
+    with pytest.raises(ValueError, match="parallel and sequential must be >= 1"):
+        distribute(lambda: Gym("Pendulum-v1"), parallel=0)
+    with pytest.raises(ValueError, match="parallel and sequential must be >= 1"):
+        distribute(lambda: Gym("Pendulum-v1"), sequential=0)
+
+
+# ---------------------------------------------------------------------------
+# 7. State save and restore
+
+
+@pytest.mark.parametrize("builder", [
+    lambda: Gym("Pendulum-v1", max_episode_steps=12),
+    lambda: Gym("HalfCheetah-v5", max_episode_steps=12),
+    lambda: ControlSuite("cartpole-balance", max_episode_steps=12),
+    lambda: distribute(lambda: Gym("Hopper-v5", max_episode_steps=12, time_feature=True), sequential=2),
+], ids=["Pendulum-v1", "HalfCheetah-v5", "cartpole-balance", "Hopper-v5-sequential2-time_feature"])
+def test_state_restore_resumes_exactly(builder, closing):
+    env = builder()
+    closing(env)
+    env.set_seed(5)
+    actions = fixed_actions(env, 20, seed=5)
+    _, td = rollout(env, actions[:7])
+    saved_observation = td["observation"].clone()
+    state = env.get_state()
+    # 13 more steps cross the end of the episode at step 12, so the reset's randomness
+    # (the env's generator) must be restored too.
+    after, _ = rollout(env, actions[7:], td)
+    expected = torch.stack([step["next", "observation"] for step in after])
+    assert bool(after[4]["next", "truncated"].all())
+
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    loaded = torch.load(buffer, weights_only=True)
+
+    fresh = builder()
+    closing(fresh)
+    fresh.set_state(loaded)
+    resumed = fresh.reset()
+    assert torch.equal(resumed["observation"], saved_observation)
+    assert torch.all(resumed["step_count"] == 7)
+    replay, _ = rollout(fresh, actions[7:], resumed)
+    assert torch.equal(torch.stack([step["next", "observation"] for step in replay]), expected)
+    # A later reset() is a normal one again.
+    assert torch.all(fresh.reset()["step_count"] == 0)
+
+
+# ---------------------------------------------------------------------------
+# 8. dm_control physics crashes
+
+
+def _crash_on_step(monkeypatch, env):
+    from dm_control.rl.control import PhysicsError
+
+    def crash(action):
+        raise PhysicsError("Physics state is invalid. Warning(s) raised: mjWARN_BADQACC")
+
+    monkeypatch.setattr(base_of(env).workers.envs[0].unwrapped.environment, "step", crash)
+
+
+def test_physics_crash_is_termination_and_logged(monkeypatch, tmp_path, closing):
+    run_path = tmp_path / "run"
+    monkeypatch.setenv("TONIC_TRL_RUN_PATH", str(run_path))
+    env = ControlSuite("cartpole-balance")
+    closing(env)
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.1)] * 3)
+    assert flags(steps[-1]["next"]) == (False, False, False)
+    _crash_on_step(monkeypatch, env)
+    td = steps[-1]
+    td = step_mdp(td)
+    td.set("action", action_of(env, 0.1))
+    with pytest.warns(UserWarning, match="physics crash"):
+        stepped, following = env.step_and_maybe_reset(td)
+    assert flags(stepped["next"]) == (True, False, True)
+    assert stepped["next", "reward"].item() == 0.0
+    assert torch.isfinite(stepped["next", "observation"]).all()
+    assert int(following["step_count"]) == 0  # a new episode starts
+    text = (run_path / "crashes.txt").read_text()
+    assert "cartpole-balance" in text and "PhysicsError" in text and "mjWARN_BADQACC" in text
+
+
+def test_physics_crash_without_run_folder_warns(monkeypatch, tmp_path, closing):
+    monkeypatch.delenv("TONIC_TRL_RUN_PATH", raising=False)
+    monkeypatch.chdir(tmp_path)
+    env = ControlSuite("cartpole-balance")
+    closing(env)
+    env.set_seed(0)
+    td = env.reset()
+    _crash_on_step(monkeypatch, env)
+    td.set("action", action_of(env, 0.0))
+    with pytest.warns(UserWarning, match="mjWARN_BADQACC"):
+        td = env.step(td)
+    assert flags(td["next"]) == (True, False, True)
+    assert not os.listdir(tmp_path)
+
+
+# ---------------------------------------------------------------------------
+# Closing
+
+
+def test_close_closes_the_raw_envs(monkeypatch):
+    closed = []
+    monkeypatch.setattr(PendulumEnv, "close", lambda self: closed.append(self))
+    env = distribute(lambda: Gym("Pendulum-v1"), sequential=2)
+    raws = [raw.unwrapped for raw in base_of(env).workers.envs]
+    env.close()
+    assert env.is_closed
+    assert all(any(raw is c for c in closed) for raw in raws)
+
+
+@pytest.mark.parametrize("time_feature", [False, True])
+def test_distribute_survives_its_template(time_feature, closing):
+    """distribute reuses the template's raw env: collecting the template must not close it
+    (a closed PyBullet env has lost its physics server)."""
+    import gc
+
+    env = distribute(lambda: Bullet("InvertedPendulumBulletEnv-v0", time_feature=time_feature),
+                     sequential=2)
+    closing(env)
+    gc.collect()
+    env.set_seed(0)
+    steps, _ = rollout(env, [action_of(env, 0.0)] * 3)
+    assert steps[-1]["next", "observation"].shape == torch.Size([2, 5 + time_feature])

@@ -1,0 +1,50 @@
+"""The agent protocol: what the Trainer drives, TensorDict in, TensorDict out."""
+
+import torch
+from torchrl.envs.utils import ExplorationType
+
+
+class Agent:
+    """Base class of every agent.
+
+    - `initialize(observation_spec, action_spec, seed)` builds the modules.
+    - `policy` is the exploration policy (a TensorDictModule writing "action")
+      that the collector runs; `test_policy` is run on the test env under
+      `set_exploration_type(test_exploration)`.
+    - `steps_between_updates`: env steps per worker collected with fixed weights
+      between two calls of `update`, which is how Tonic's schedules are kept
+      (50 off-policy, the segment length on-policy).
+    - `update(batch, steps)` gets each collected batch ([W, T] or [T]) and the
+      total env steps so far, batch included; it returns metrics to log.
+    - `state_dict()` / `load_state_dict()` hold everything needed to continue
+      exactly: modules, optimizers, normalizers, replay, generators.
+    """
+
+    steps_between_updates = 50
+    test_exploration = ExplorationType.DETERMINISTIC
+    policy = None
+    test_policy = None
+
+    def initialize(self, observation_spec, action_spec, seed=None):
+        raise NotImplementedError
+
+    def update(self, batch, steps):
+        return {}
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+    @property
+    def name(self):
+        return type(self).__name__
+
+
+def seeded_generator(seed):
+    """An own torch generator, so that an agent's noise never depends on other users of
+    the global one (its state goes in the checkpoint)."""
+    generator = torch.Generator()
+    generator.manual_seed(int(seed) if seed is not None else torch.seed())
+    return generator

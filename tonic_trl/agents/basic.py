@@ -1,0 +1,116 @@
+"""Non-learning agents (Tonic §1.7): useful baselines and smoke tests of the loop."""
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from tonic_trl import seeding
+from tonic_trl.agents.agent import Agent, seeded_generator
+
+
+class _ActionSource(TensorDictModuleBase):
+    """A policy module that writes actions of the spec's shape from its own generator."""
+
+    in_keys = ["observation"]
+    out_keys = ["action"]
+
+    def __init__(self, action_size, seed, sample):
+        super().__init__()
+        self.action_size = action_size
+        self.generator = seeded_generator(seed)
+        self.sample = sample  # (shape, generator) -> actions
+
+    def forward(self, tensordict):
+        shape = (*tensordict.batch_size, self.action_size)
+        tensordict.set("action", self.sample(shape, self.generator))
+        return tensordict
+
+
+class _OrnsteinUhlenbeckSource(_ActionSource):
+    """Temporally correlated actions; each worker's process restarts at 0 when its
+    episode starts (step_count == 0)."""
+
+    in_keys = ["observation", "step_count"]
+
+    def __init__(self, action_size, seed, scale, clip, theta, dt):
+        super().__init__(action_size, seed, sample=None)
+        self.scale, self.clip, self.theta, self.dt = scale, clip, theta, dt
+        self.actions = None
+
+    def forward(self, tensordict):
+        shape = (*tensordict.batch_size, self.action_size)
+        if self.actions is None or self.actions.shape != shape:
+            self.actions = torch.zeros(shape)
+        starting = tensordict.get("step_count") == 0
+        self.actions = torch.where(starting, torch.zeros(()), self.actions)
+        noise = torch.randn(shape, generator=self.generator).clamp(-self.clip, self.clip)
+        self.actions = ((1 - self.theta * self.dt) * self.actions
+                        + self.scale * self.dt ** 0.5 * noise).clamp(-1, 1)
+        tensordict.set("action", self.actions.clone())
+        return tensordict
+
+
+class _BasicAgent(Agent):
+    """Builds separate train and test action sources (separate generators and states)."""
+
+    def initialize(self, observation_spec, action_spec, seed=None):
+        size = action_spec.shape[-1]
+        seed = 0 if seed is None else seed
+        self.policy = self._source(size, seeding.derive(seed, 0))
+        self.test_policy = self._source(size, seeding.derive(seed, 1))
+
+    def _source(self, size, seed):
+        raise NotImplementedError
+
+    def state_dict(self):
+        state = {}
+        for name in ("policy", "test_policy"):
+            source = getattr(self, name)
+            state[name] = {"generator": source.generator.get_state(),
+                           "actions": getattr(source, "actions", None)}
+        return state
+
+    def load_state_dict(self, state):
+        for name in ("policy", "test_policy"):
+            source = getattr(self, name)
+            source.generator.set_state(state[name]["generator"])
+            if state[name]["actions"] is not None:
+                source.actions = state[name]["actions"]
+
+
+class NormalRandom(_BasicAgent):
+    """Actions from N(loc, scale), left unclipped: the env clips them."""
+
+    def __init__(self, loc=0, scale=1):
+        self.loc, self.scale = loc, scale
+
+    def _source(self, size, seed):
+        return _ActionSource(size, seed, lambda shape, generator:
+                             self.loc + self.scale * torch.randn(shape, generator=generator))
+
+
+class UniformRandom(_BasicAgent):
+    """Actions from U(-1, 1)."""
+
+    def _source(self, size, seed):
+        return _ActionSource(size, seed, lambda shape, generator:
+                             torch.rand(shape, generator=generator) * 2 - 1)
+
+
+class OrnsteinUhlenbeck(_BasicAgent):
+    """Ornstein-Uhlenbeck process actions, restarted at 0 on each episode."""
+
+    def __init__(self, scale=0.2, clip=2, theta=0.15, dt=0.01):
+        self.scale, self.clip, self.theta, self.dt = scale, clip, theta, dt
+
+    def _source(self, size, seed):
+        return _OrnsteinUhlenbeckSource(size, seed, self.scale, self.clip, self.theta, self.dt)
+
+
+class Constant(_BasicAgent):
+    """Always the same action."""
+
+    def __init__(self, constant=0):
+        self.constant = constant
+
+    def _source(self, size, seed):
+        return _ActionSource(size, seed, lambda shape, generator: torch.full(shape, float(self.constant)))

@@ -1,0 +1,237 @@
+"""The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints."""
+
+import os
+import time
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from tonic_trl import checkpoint, seeding
+
+
+class TrainingError(Exception):
+    """Training stopped on bad numbers (NaN actions or losses); a last checkpoint was saved."""
+
+
+class Trainer:
+    """Tonic's Trainer (v0.3 defaults and meaning), driving any `tonic_trl.agents.Agent`.
+
+    Steps count env steps summed over workers. Every `epoch_steps`, `test_episodes`
+    episodes run on the test env with the test policy and one log row is written;
+    every `save_steps` (and at the end) a checkpoint holds everything needed to
+    continue exactly. The collector gathers `agent.steps_between_updates` steps per
+    worker with fixed weights, then `agent.update` runs; so epochs and checkpoints
+    fall on the first batch boundary at or past their step count.
+
+    Hooks extend the loop without editing it: `register_hook(point, fn)` with point
+    in HOOK_POINTS. A hook is called as `fn(trainer, **data)`; a dict it returns is
+    logged in the current epoch, and `trainer.stop()` ends training after this batch.
+    """
+
+    HOOK_POINTS = ("after_collect", "after_update", "epoch_end", "checkpoint")
+
+    def __init__(self, steps=int(1e7), epoch_steps=int(2e4), save_steps=int(5e5), test_episodes=5,
+                 show_progress=True, replace_checkpoint=False):
+        self.max_steps, self.epoch_limit, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
+        self.test_episodes, self.show_progress = test_episodes, show_progress
+        self.replace_checkpoint = replace_checkpoint
+        self.hooks = {point: [] for point in self.HOOK_POINTS}
+        self.steps = self.epochs = self.episodes = self.epoch_steps = self.steps_since_save = 0
+        self.seconds = self.epoch_seconds = 0.0
+        self.scores = self.lengths = None
+        self._stop_requested = False
+        self._resume_state = None
+
+    def initialize(self, agent, environment, test_environment=None, logger=None, path=None):
+        self.agent, self.environment, self.test_environment = agent, environment, test_environment
+        self.logger, self.path = logger, path if path is not None else getattr(logger, "path", None)
+        self.workers = max(environment.batch_size.numel(), 1)
+        self.scores, self.lengths = np.zeros(self.workers), np.zeros(self.workers, np.int64)
+
+    def register_hook(self, point, hook):
+        if point not in self.hooks:
+            raise ValueError(f"unknown hook point {point!r}; choose from {', '.join(self.HOOK_POINTS)}")
+        self.hooks[point].append(hook)
+
+    def stop(self):
+        self._stop_requested = True
+
+    def _call_hooks(self, point, **data):
+        for hook in self.hooks[point]:
+            metrics = hook(self, **data)
+            for key, value in (metrics or {}).items():
+                self._store(key, value)
+
+    def _store(self, key, value, stats=False):
+        if self.logger is not None:
+            self.logger.store(key, value, stats)
+
+    # The loop.
+    def run(self):
+        resume = self._resume_state
+        if resume is not None:  # the env continues its episodes when the collector resets it
+            _set_env_state(self.environment, resume["env"], continue_episodes=True)
+            _set_env_state(self.test_environment, resume["test_env"], continue_episodes=False)
+        collector = Collector(
+            self.environment, self.agent.policy, frames_per_batch=self.agent.steps_between_updates * self.workers,
+            total_frames=-1, exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
+            auto_register_policy_transforms=False)
+        if resume is not None:  # after the collector's own policy call, which draws from the generators
+            self._restore(resume)
+            self._resume_state = None
+        self._start = time.monotonic() - self.seconds
+        self._epoch_start = time.monotonic() - self.epoch_seconds
+        try:
+            iterator = iter(collector)
+            while True:
+                try:
+                    batch = next(iterator)
+                except FloatingPointError as error:  # the env refused a non-finite action
+                    self._fail(f"{error} during collection after step {self.steps}")
+                self._record_collection(batch)
+                self._call_hooks("after_collect", batch=batch)
+                metrics = self.agent.update(batch, self.steps)
+                self._record_metrics(metrics)
+                self._call_hooks("after_update", metrics=metrics)
+                self._update_clock()
+                if self.show_progress and self.logger is not None:
+                    self.logger.show_progress(self.steps, self.epoch_steps, self.epoch_limit, self.max_steps)
+                if self.epoch_steps >= self.epoch_limit:
+                    self._end_epoch()
+                stop = self.steps >= self.max_steps or self._stop_requested
+                if stop or self.steps_since_save >= self.save_steps:
+                    self.save()
+                if stop:
+                    break
+        finally:
+            collector.shutdown(close_env=False)
+
+    def _record_collection(self, batch):
+        steps = batch.numel()
+        self.steps += steps
+        self.epoch_steps += steps
+        self.steps_since_save += steps
+        actions = batch.get("action")
+        if not torch.isfinite(actions).all():
+            self._fail(f"non-finite value in 'action' at step {self.steps}")
+        time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
+        for step_actions in time_major.numpy():  # one store per env step, as Tonic counts /size
+            self._store("train/action", step_actions, stats=True)
+        rewards = batch.get(("next", "reward")).reshape(self.workers, -1).numpy().astype(np.float64)
+        dones = batch.get(("next", "done")).reshape(self.workers, -1).numpy()
+        for worker in range(self.workers):
+            self._record_episodes(worker, rewards[worker], dones[worker])
+
+    def _record_episodes(self, worker, rewards, dones):
+        start = 0
+        for end in np.flatnonzero(dones):
+            score = self.scores[worker] + rewards[start:end + 1].sum()
+            self._store("train/episode_score", score, stats=True)
+            self._store("train/episode_length", self.lengths[worker] + end + 1 - start, stats=True)
+            self.scores[worker], self.lengths[worker] = 0.0, 0
+            self.episodes += 1
+            start = end + 1
+        self.scores[worker] += rewards[start:].sum()
+        self.lengths[worker] += len(rewards) - start
+
+    def _record_metrics(self, metrics):
+        for key, value in (metrics or {}).items():
+            value = torch.as_tensor(value)
+            if not torch.isfinite(value).all():
+                self._fail(f"non-finite value in '{key}' at step {self.steps}")
+            self._store(key, value)
+
+    def _fail(self, message):
+        saved = ""
+        if self.path is not None:
+            saved = f"; last checkpoint: {self.save()}"
+        raise TrainingError(message + saved)
+
+    def _end_epoch(self):
+        if self.test_environment is not None and self.test_episodes > 0:
+            self._test()
+        self.epochs += 1
+        self._update_clock()  # the test time counts, as in Tonic
+        for key, value in {
+            "train/episodes": self.episodes, "train/epochs": self.epochs, "train/seconds": self.seconds,
+            "train/epoch_seconds": self.epoch_seconds, "train/epoch_steps": self.epoch_steps,
+            "train/steps": self.steps, "train/worker_steps": self.steps // self.workers,
+            "train/steps_per_second": self.epoch_steps / max(self.epoch_seconds, 1e-9),
+        }.items():
+            self._store(key, value)
+        self._call_hooks("epoch_end")
+        if self.logger is not None:
+            self.logger.dump()
+        self.epoch_steps = 0
+        self._epoch_start, self.epoch_seconds = time.monotonic(), 0.0
+
+    def _update_clock(self):
+        now = time.monotonic()
+        self.seconds, self.epoch_seconds = now - self._start, now - self._epoch_start
+
+    def _test(self):
+        env = self.test_environment
+        with set_exploration_type(self.agent.test_exploration), torch.no_grad():
+            for _ in range(self.test_episodes):
+                episode = env.rollout(env.max_episode_steps, self.agent.test_policy,
+                                      break_when_any_done=True, auto_reset=True)
+                actions = episode.get("action").reshape(-1, episode.get("action").shape[-1])
+                if not torch.isfinite(actions).all():
+                    self._fail(f"non-finite value in 'test/action' at step {self.steps}")
+                for step_actions in actions.numpy():
+                    self._store("test/action", step_actions, stats=True)
+                self._store("test/episode_score", episode.get(("next", "reward")).sum().item(), stats=True)
+                self._store("test/episode_length", episode.numel(), stats=True)
+
+    # Checkpoints.
+    def state_dict(self):
+        return {"steps": self.steps, "epochs": self.epochs, "episodes": self.episodes,
+                "epoch_steps": self.epoch_steps, "steps_since_save": self.steps_since_save,
+                "seconds": self.seconds, "epoch_seconds": self.epoch_seconds,
+                "scores": self.scores.tolist(), "lengths": self.lengths.tolist()}
+
+    def load_state_dict(self, state):
+        for key in ("steps", "epochs", "episodes", "epoch_steps", "steps_since_save",
+                    "seconds", "epoch_seconds"):
+            setattr(self, key, state[key])
+        self.scores = np.asarray(state["scores"], np.float64)
+        self.lengths = np.asarray(state["lengths"], np.int64)
+
+    def save(self):
+        """Writes checkpoints/step_<steps>.pt; returns its path."""
+        path = checkpoint.path_for(self.path, self.steps)
+        checkpoint.save({
+            "agent": self.agent.state_dict(), "trainer": self.state_dict(),
+            "rng": seeding.global_rng_state(), "env": _env_state(self.environment),
+            "test_env": _env_state(self.test_environment),
+            "logger": self.logger.state_dict() if self.logger is not None else None,
+        }, path, replace=self.replace_checkpoint)
+        self.steps_since_save = self.steps % self.save_steps
+        self._call_hooks("checkpoint", path=path)
+        return path
+
+    def load(self, state):
+        """Continues from a checkpoint's state (see `checkpoint.load`) when `run()` starts."""
+        if state["trainer"]["scores"] is not None and len(state["trainer"]["scores"]) != self.workers:
+            raise checkpoint.CheckpointError(
+                f"the checkpoint has {len(state['trainer']['scores'])} workers, this run {self.workers}")
+        self.load_state_dict(state["trainer"])
+        self._resume_state = state
+
+    def _restore(self, state):
+        self.agent.load_state_dict(state["agent"])
+        seeding.set_global_rng_state(state["rng"])
+        if self.logger is not None and state["logger"] is not None:
+            self.logger.load_state_dict(state["logger"])
+
+
+def _env_state(env):
+    getter = getattr(env, "get_state", None) if env is not None else None
+    return getter() if getter is not None else None
+
+
+def _set_env_state(env, state, continue_episodes):
+    if env is not None and state is not None:
+        env.set_state(state, continue_episodes=continue_episodes)
