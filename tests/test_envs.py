@@ -59,6 +59,12 @@ def flags(next_td):
             bool(next_td["done"].all()))
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp_path(tmp_path, monkeypatch):
+    """MuJoCo writes MUJOCO_LOG.TXT (walker's deprecation warning) into the working folder."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.fixture
 def closing():
     """Registers envs to close at the end of a test, even when it fails."""
@@ -129,8 +135,11 @@ def test_parallel_distribute(closing):
         results.append(torch.stack([step["next", "observation"] for step in steps]))
         assert bool(steps[5]["next", "truncated"].all())
     assert torch.equal(results[0], results[1])
+    processes = list(base_of(env).workers.processes)
+    assert len(processes) == 2 and all(process.is_alive() for process in processes)
     env.close()
-    assert all(not process.is_alive() for process in base_of(env).workers.processes)
+    assert env.is_closed
+    assert not any(process.is_alive() for process in processes)
 
 
 # ---------------------------------------------------------------------------
@@ -264,7 +273,8 @@ def test_control_suite_own_limit_is_lifted(closing):
     env.reset()
     zeros = np.zeros((1, 1), np.float32)
     for step in range(1, 1004):
-        _, _, terminated, truncated, lengths = workers.step(zeros)
+        result = workers.step(zeros)  # observations, rewards, terminated, truncated, ...
+        terminated, truncated = result[2], result[3]
         assert not terminated.any()
         assert bool(truncated.all()) == (step == 1003)
     timestep = raw.environment.control_timestep()
@@ -586,6 +596,17 @@ def test_state_restore_resumes_exactly(builder, closing):
     assert torch.all(fresh.reset()["step_count"] == 0)
 
 
+def test_state_restore_without_continuing(closing):
+    env = Gym("Pendulum-v1")
+    closing(env)
+    env.set_seed(0)
+    rollout(env, fixed_actions(env, 4))
+    fresh = Gym("Pendulum-v1")
+    closing(fresh)
+    fresh.set_state(env.get_state(), continue_episodes=False)
+    assert int(fresh.reset()["step_count"]) == 0
+
+
 # ---------------------------------------------------------------------------
 # 8. dm_control physics crashes
 
@@ -651,15 +672,18 @@ def test_close_closes_the_raw_envs(monkeypatch):
 
 
 @pytest.mark.parametrize("time_feature", [False, True])
-def test_distribute_survives_its_template(time_feature, closing):
-    """distribute reuses the template's raw env: collecting the template must not close it
-    (a closed PyBullet env has lost its physics server)."""
+def test_distribute_survives_its_template(time_feature, monkeypatch, closing):
+    """distribute builds a template env first: closing or collecting it must not close
+    a raw env that the distributed env steps."""
     import gc
 
-    env = distribute(lambda: Bullet("InvertedPendulumBulletEnv-v0", time_feature=time_feature),
-                     sequential=2)
+    closed = []
+    monkeypatch.setattr(PendulumEnv, "close", lambda self: closed.append(self))
+    env = distribute(lambda: Gym("Pendulum-v1", time_feature=time_feature), sequential=2)
     closing(env)
     gc.collect()
+    raws = [raw.unwrapped for raw in base_of(env).workers.envs]
+    assert not any(raw is c for raw in raws for c in closed)
     env.set_seed(0)
     steps, _ = rollout(env, [action_of(env, 0.0)] * 3)
-    assert steps[-1]["next", "observation"].shape == torch.Size([2, 5 + time_feature])
+    assert steps[-1]["next", "observation"].shape == torch.Size([2, 3 + time_feature])

@@ -17,7 +17,7 @@ import functools
 import gymnasium
 
 from tonic_trl.envs.control_suite import ControlSuiteEnv, check_task, split_name
-from tonic_trl.envs.env import TonicEnv
+from tonic_trl.envs.env import TonicEnv, TonicTransformedEnv
 from tonic_trl.envs.transforms import TimeFeature
 from tonic_trl.envs.workers import Workers
 
@@ -71,7 +71,7 @@ def build(factory, name, default_limit, terminal_timeouts=False, time_feature=Fa
                    scaled_actions=scaled_actions)
     env = TonicEnv(Workers([raw], **options), name=name, batched=False, factory=factory, options=options)
     if time_feature:
-        env = env.append_transform(TimeFeature(env.max_episode_steps))
+        env = TonicTransformedEnv(env, TimeFeature(env.max_episode_steps))
     return env
 
 

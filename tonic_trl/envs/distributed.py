@@ -2,7 +2,7 @@
 
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 
-from tonic_trl.envs.env import TonicEnv
+from tonic_trl.envs.env import TonicEnv, TonicTransformedEnv
 from tonic_trl.envs.workers import ParallelWorkers, Workers
 
 
@@ -30,5 +30,5 @@ def distribute(builder, parallel=1, sequential=1):
         workers = ParallelWorkers(base.factory, parallel, sequential, **options)
     env = TonicEnv(workers, name=base.name, factory=base.factory, options=options)
     if isinstance(template, TransformedEnv):
-        env = TransformedEnv(env, template.transform.clone())
+        env = TonicTransformedEnv(env, template.transform.clone())
     return env

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 
 from tonic_trl import seeding
 
@@ -62,12 +62,11 @@ class TonicEnv(EnvBase):
         return torch.from_numpy(array if self._batched else array[0])
 
     def _root_entries(self, observations, lengths):
+        flags = np.zeros((3, self._count, 1), bool)
         return {
-            "observation": self._tensor(observations),
-            "step_count": self._tensor(lengths.reshape(self._count, 1)),
-            "done": self._tensor(np.zeros((self._count, 1), bool)),
-            "terminated": self._tensor(np.zeros((self._count, 1), bool)),
-            "truncated": self._tensor(np.zeros((self._count, 1), bool)),
+            "observation": self._tensor(observations), "step_count": self._tensor(lengths),
+            "done": self._tensor(flags[0]), "terminated": self._tensor(flags[1]),
+            "truncated": self._tensor(flags[2]),
         }
 
     def _root(self, observations, lengths):
@@ -80,28 +79,25 @@ class TonicEnv(EnvBase):
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(self._count).numpy()
-        observations, lengths = self.workers.reset(mask)
-        return self._root(observations, lengths)
+        return self._root(*self.workers.reset(mask))
 
     def _next(self, tensordict, auto_reset):
-        actions = tensordict.get("action").detach()
-        actions = (actions if actions.device.type == "cpu" else actions.cpu()).numpy()
-        result = self.workers.step(actions, auto_reset=auto_reset)
-        observations, rewards, terminated, truncated, lengths = result[:5]
+        """Steps the workers; returns the entries of ("next", ...) and, with `auto_reset`,
+        the core's observations and lengths to act on next, and whether a worker was reset."""
+        actions = tensordict.get("action")
+        if actions.requires_grad or actions.device.type != "cpu":
+            actions = actions.detach().cpu()
+        result = self.workers.step(actions.numpy(), auto_reset=auto_reset)
+        observations, rewards, terminated, truncated, done, lengths = result[:6]
         if not np.isfinite(observations).all():
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
-        next_td = TensorDict._new_unsafe({
-            "observation": self._tensor(observations),
-            "reward": self._tensor(rewards.reshape(self._count, 1)),
-            "step_count": self._tensor(lengths.reshape(self._count, 1)),
-            "terminated": self._tensor(terminated.reshape(self._count, 1)),
-            "truncated": self._tensor(truncated.reshape(self._count, 1)),
-            "done": self._tensor((terminated | truncated).reshape(self._count, 1)),
-        }, batch_size=self._shape)
-        return next_td, result[5:], auto_reset and result[5] is not observations
+        entries = {"observation": self._tensor(observations), "reward": self._tensor(rewards),
+                   "step_count": self._tensor(lengths), "terminated": self._tensor(terminated),
+                   "truncated": self._tensor(truncated), "done": self._tensor(done)}
+        return entries, result[6:], auto_reset and result[6] is not observations
 
     def _step(self, tensordict):
-        return self._next(tensordict, auto_reset=False)[0]
+        return TensorDict._new_unsafe(self._next(tensordict, auto_reset=False)[0], batch_size=self._shape)
 
     def step(self, tensordict):
         if tensordict.get("_step", None) is not None:  # partial steps: TorchRL's general path
@@ -110,17 +106,17 @@ class TonicEnv(EnvBase):
         return tensordict
 
     def _step_and_maybe_reset(self, tensordict):
-        next_td, (observations, lengths), reset = self._next(tensordict, auto_reset=True)
-        tensordict.set("next", next_td)
-        # What step_mdp + maybe_reset would give, built in one go: the root's other
-        # entries (policy outputs, collector ids) carry over, the env's are replaced.
-        # Without a reset, the next step starts where this one ended (shared tensors, as in step_mdp).
-        entries = {key: value for key, value in tensordict.items() if key not in _NOT_CARRIED}
+        entries, (observations, lengths), reset = self._next(tensordict, auto_reset=True)
+        tensordict.set("next", TensorDict._new_unsafe(entries, batch_size=self._shape))
+        # What step_mdp + maybe_reset would give, built in one go: the root's other entries
+        # (policy outputs, collector ids) carry over, the env's are replaced. Without a reset
+        # the next step starts where this one ended (shared tensors, as step_mdp does).
+        following = {key: value for key, value in tensordict.items() if key not in _NOT_CARRIED}
         if reset:
-            entries.update(self._root_entries(observations, lengths))
+            following.update(self._root_entries(observations, lengths))
         else:
-            entries.update((key, next_td.get(key)) for key in _ENV_ENTRIES)
-        return tensordict, TensorDict._new_unsafe(entries, batch_size=self._shape)
+            following.update((key, entries[key]) for key in _ENV_ENTRIES)
+        return tensordict, TensorDict._new_unsafe(following, batch_size=self._shape)
 
     def _set_seed(self, seed):
         if seed is not None:
@@ -140,3 +136,16 @@ class TonicEnv(EnvBase):
         if not self.is_closed:
             self.workers.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+class TonicTransformedEnv(TransformedEnv):
+    """A `TransformedEnv` over a `TonicEnv` that passes `get_state`/`set_state` through.
+
+    TransformedEnv forwards unknown attributes to its base env, but `EnvBase` defines a
+    `set_state()` of its own (which raises), so a plain one could save a state but not restore it."""
+
+    def get_state(self):
+        return self.base_env.get_state()
+
+    def set_state(self, state, **kwargs):
+        self.base_env.set_state(state, **kwargs)

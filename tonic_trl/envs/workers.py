@@ -34,7 +34,7 @@ class Workers:
         self.observation_size = int(np.prod(self.envs[0].observation_space.shape))
         self.action_size = int(np.prod(space.shape))
         count = len(self.envs)
-        self.lengths = np.zeros(count, np.int64)
+        self.lengths = np.zeros((count, 1), np.int64)
         self.observations = np.zeros((count, self.observation_size), np.float32)
         self.seeds = [None] * count
 
@@ -70,28 +70,26 @@ class Workers:
         return self._action_bias + self._action_scale * actions.clip(-1.0, 1.0)
 
     def step(self, actions, auto_reset=False):
-        """Steps every env. Returns next observations, rewards, terminations, truncations and
-        lengths; with `auto_reset`, also the observations to act on next (resets applied)
-        and their lengths."""
+        """Steps every env. Returns next observations [W, O], then rewards, terminations,
+        truncations, dones and episode lengths, each [W, 1]; with `auto_reset`, also the
+        observations to act on next (resets applied) and their lengths."""
         actions = self.env_actions(np.asarray(actions, np.float32).reshape(len(self.envs), -1))
         outputs = [env.step(action) for env, action in zip(self.envs, actions)]
         observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
-        rewards = np.array([output[1] for output in outputs], np.float32)
-        terminated = np.array([output[2] for output in outputs], bool)
-        truncated = np.array([output[3] for output in outputs], bool)
+        rewards = np.array([[output[1]] for output in outputs], np.float32)
+        terminated = np.array([[output[2]] for output in outputs], bool)
+        truncated = np.array([[output[3]] for output in outputs], bool)
         self.lengths = lengths = self.lengths + 1
         timeouts = lengths >= self.max_episode_steps
         if self.terminal_timeouts:
             terminated |= timeouts
-        else:
-            truncated |= timeouts
-        truncated &= ~terminated
+        truncated = (truncated | timeouts) & ~terminated
+        done = terminated | truncated
         self.observations = observations
-        result = (observations, rewards, terminated, truncated, lengths)
+        result = (observations, rewards, terminated, truncated, done, lengths)
         if auto_reset:
-            done = terminated | truncated
             if done.any():
-                self.reset(done)
+                self.reset(done[:, 0])
             result += self.current()
         return result
 
@@ -109,7 +107,7 @@ class Workers:
         }
 
     def set_state(self, state):
-        self.lengths = np.asarray(state["lengths"], np.int64)
+        self.lengths = np.asarray(state["lengths"], np.int64).reshape(-1, 1)
         self.observations = np.asarray(state["observations"], np.float32)
         self.seeds = [None] * len(self.envs)
         for env, env_saved in zip(self.envs, state["envs"]):
