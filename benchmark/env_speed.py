@@ -29,11 +29,12 @@ def raw_gymnasium(steps, actions):
 def torchrl_loop(env, steps, actions):
     """The loop a collector runs: step_and_maybe_reset with a precomputed action."""
     workers = env.batch_size.numel()
-    actions = torch.from_numpy(actions).reshape(-1, *env.action_spec.shape)
+    # Split beforehand, as the raw loop indexes a numpy array: the harness should cost nothing.
+    actions = list(torch.from_numpy(actions).reshape(-1, *env.action_spec.shape).unbind(0))
     tensordict = env.reset()
     start = time.perf_counter()
     for index in range(steps // workers):
-        tensordict["action"] = actions[index]
+        tensordict.set("action", actions[index])
         _, tensordict = env.step_and_maybe_reset(tensordict)
     return steps // workers * workers / (time.perf_counter() - start)
 

@@ -31,11 +31,21 @@ class Agent:
     def update(self, batch, steps):
         return {}
 
-    def state_dict(self):
+    def stateful(self):
+        """Name -> object with state_dict()/load_state_dict() (modules, optimizers, the
+        normalizer, the replay, ...): what the default checkpoint methods save and restore."""
         return {}
 
+    def state_dict(self):
+        return {name: part.state_dict() for name, part in self.stateful().items()}
+
     def load_state_dict(self, state):
-        pass
+        parts = self.stateful()
+        missing = sorted(set(parts) - set(state))
+        if missing:
+            raise KeyError(f"the checkpoint has no state for {', '.join(missing)}")
+        for name, part in parts.items():
+            part.load_state_dict(state[name])
 
     @property
     def name(self):

@@ -1,0 +1,63 @@
+"""Observation normalization with Tonic's semantics (TorchRL's ObservationNorm/VecNorm differ).
+
+Statistics are exact and cumulative (no decay), recorded from the acted-on
+observations and merged only by `update()`, which agents call at the end of
+each update phase: the normalization stays fixed during collection and during
+each update. Before the first update it is the identity.
+"""
+
+import torch
+from torch import nn
+
+
+class MeanStd(nn.Module):
+    """(x - mean) / std with std >= `min_std`; everything, counts included, lives in buffers.
+
+    Accumulators are float64 (Tonic's were float32), so long runs don't lose precision."""
+
+    def __init__(self, mean=0.0, std=1.0, clip=None, shape=None, min_std=1e-2):
+        super().__init__()
+        self.initial_mean, self.initial_std = float(mean), float(std)
+        self.clip, self.min_std = clip, min_std
+        if shape is not None:
+            self.initialize(shape)
+
+    def initialize(self, shape):
+        shape = torch.Size([shape] if isinstance(shape, int) else shape)
+        self.register_buffer("mean", torch.full(shape, self.initial_mean))
+        self.register_buffer("std", torch.full(shape, self.initial_std))
+        self.register_buffer("mean_square", torch.full(shape, self.initial_mean ** 2 + self.initial_std ** 2,
+                                                       dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("new_sum", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("new_sum_square", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("new_count", torch.zeros((), dtype=torch.float64))
+
+    def forward(self, values):
+        normalized = (values - self.mean) / self.std
+        if self.clip is not None:
+            normalized = normalized.clamp(-self.clip, self.clip)
+        return normalized
+
+    @torch.no_grad()
+    def record(self, values):
+        values = values.reshape(-1, *self.mean.shape).to(torch.float64)
+        self.new_sum += values.sum(0)
+        self.new_sum_square += values.square().sum(0)
+        self.new_count += values.shape[0]
+
+    @torch.no_grad()
+    def update(self):
+        if self.new_count == 0:
+            return
+        total = self.count + self.new_count
+        mean = (self.count * self.mean.double() + self.new_sum) / total
+        self.mean_square.copy_((self.count * self.mean_square + self.new_sum_square) / total)
+        variance = (self.mean_square - mean.square()).clamp(min=0)
+        self.mean.copy_(mean)
+        self.std.copy_(variance.sqrt().clamp(min=self.min_std))
+        self.count.copy_(total)
+        self.new_sum.zero_(), self.new_sum_square.zero_(), self.new_count.zero_()
+
+    def unnormalize(self, values):
+        return values * self.std + self.mean
