@@ -91,7 +91,8 @@ class Logger:
             except ImportError:
                 raise ImportError("wandb logging was asked for but wandb is not installed: "
                                   "pip install wandb") from None
-            kwargs = {"config": config, "dir": self.path}
+            # Absolute: wandb's service process may run in another working directory.
+            kwargs = {"config": config, "dir": os.path.abspath(self.path)}
             kwargs.update({} if wandb is True else dict(wandb))
             self._wandb_run = wandb_module.init(**kwargs)
 

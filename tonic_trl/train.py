@@ -8,6 +8,7 @@ its step counter and appending to its log.csv.
 """
 
 import argparse
+import contextlib
 import difflib
 import os
 import platform
@@ -80,8 +81,11 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         config_file = os.path.join(path, "config.yaml")
         if not os.path.isfile(config_file):
             raise UserError(f"--path {path} has no config.yaml: not a tonic_trl run folder")
-        with open(config_file) as file:
-            config = yaml.safe_load(file) or {}
+        try:
+            with open(config_file) as file:
+                config = yaml.safe_load(file) or {}
+        except yaml.YAMLError as error:
+            raise UserError(f"{config_file} is not valid YAML: {_describe(error)}") from None
         if agent is None and checkpoint_name != "none":
             try:
                 checkpoint_file = checkpoint.find(path, checkpoint_name)
@@ -95,7 +99,6 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         test_environment = test_environment or resolved.get("test_environment")
         environment = environment or resolved.get("environment")
         if resume_path is not None:  # a resume continues the same run
-            resolved = config.get("resolved", config)
             parallel, sequential = resolved.get("parallel", parallel), resolved.get("sequential", sequential)
             seed, name = resolved.get("seed", seed), resolved.get("name", name)
             environment_name = resolved.get("environment_name", environment_name)
@@ -105,64 +108,65 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         raise UserError("no environment: pass --environment, e.g. --environment 'tonic_trl.envs.Gym(\"Pendulum-v1\")'")
     test_environment = test_environment or environment
     trainer = trainer or "tonic_trl.Trainer()"
+    if int(parallel) < 1 or int(sequential) < 1:
+        raise UserError(f"--parallel and --sequential must be at least 1, not {parallel} and {sequential}")
 
     scope = namespace()
     execute("header", header, scope)
     from tonic_trl.envs import distribute
-    environment_object = distribute(lambda: evaluate("environment", environment, scope), parallel, sequential)
-    test_environment_object = evaluate("test_environment", test_environment, scope)
-    agent_object = evaluate("agent", agent, scope)
-    from tonic_trl.agents import Agent
-    if not isinstance(agent_object, Agent):
-        raise UserError(f"--agent {agent!r} gave a {type(agent_object).__name__}, not a tonic_trl agent")
-    trainer_object = evaluate("trainer", trainer, scope)
+    with contextlib.ExitStack() as cleanup:  # envs, worker processes and wandb close on any exit
+        environment_object = distribute(lambda: evaluate("environment", environment, scope), parallel, sequential)
+        cleanup.callback(environment_object.close)
+        test_environment_object = evaluate("test_environment", test_environment, scope)
+        cleanup.callback(test_environment_object.close)
+        agent_object = evaluate("agent", agent, scope)
+        from tonic_trl.agents import Agent
+        if not isinstance(agent_object, Agent):
+            raise UserError(f"--agent {agent!r} gave a {type(agent_object).__name__}, not a tonic_trl agent")
+        trainer_object = evaluate("trainer", trainer, scope)
 
-    name = name or agent_object.name + (f"-{parallel}x{sequential}" if parallel != 1 or sequential != 1 else "")
-    environment_name = environment_name or getattr(test_environment_object, "name", None) \
-        or type(test_environment_object).__name__
-    run_path = resume_path or os.path.join(environment_name, name, str(seed))
-    os.environ[RUN_PATH_VARIABLE] = os.path.abspath(run_path)
+        name = name or agent_object.name + (f"-{parallel}x{sequential}" if parallel != 1 or sequential != 1 else "")
+        environment_name = environment_name or getattr(test_environment_object, "name", None) \
+            or type(test_environment_object).__name__
+        run_path = resume_path or os.path.join(environment_name, name, str(seed))
+        os.environ[RUN_PATH_VARIABLE] = os.path.abspath(run_path)
 
-    seeding.seed_globals(seed)
-    environment_object.set_seed(seed)
-    test_environment_object.set_seed(seeding.test_env_seed(seed))
-    agent_object.initialize(environment_object.observation_spec, environment_object.action_spec,
-                            seed=seeding.agent_seed(seed))
+        seeding.seed_globals(seed)
+        environment_object.set_seed(seed)
+        test_environment_object.set_seed(seeding.test_env_seed(seed))
+        agent_object.initialize(environment_object.observation_spec, environment_object.action_spec,
+                                seed=seeding.agent_seed(seed))
 
-    config = {**arguments, "resolved": {
-        "agent": agent, "environment": environment, "test_environment": test_environment,
-        "trainer": trainer, "header": header, "name": name, "environment_name": environment_name,
-        "seed": seed, "parallel": parallel, "sequential": sequential,
-        "command": command or " ".join(sys.argv), "versions": versions()}}
-    from tonic_trl.logger import Logger
-    try:
-        logger = Logger(run_path, config=None if resume_path else config, resume=resume_path is not None,
-                        wandb=wandb)
-    except FileExistsError:
-        raise UserError(f"{run_path} already holds a run: resume it with --path {run_path}, "
-                        "or pick another --name or --seed") from None
-    trainer_object.initialize(agent_object, environment_object, test_environment_object, logger, run_path)
-    if checkpoint_file is not None:
+        config = {**arguments, "resolved": {
+            "agent": agent, "environment": environment, "test_environment": test_environment,
+            "trainer": trainer, "header": header, "name": name, "environment_name": environment_name,
+            "seed": seed, "parallel": parallel, "sequential": sequential,
+            "command": command or " ".join(sys.argv), "versions": versions()}}
+        from tonic_trl.logger import Logger
         try:
-            trainer_object.load(checkpoint.load(checkpoint_file))
-        except checkpoint.CheckpointError as error:
-            raise UserError(str(error)) from None
-        except (KeyError, RuntimeError, ValueError) as error:
-            raise UserError(f"checkpoint {checkpoint_file} does not fit this agent and env: "
-                            f"{_describe(error)}") from None
-        Logger.log(f"Resuming {run_path} from {checkpoint_file}")
-        _record_resume(run_path, checkpoint_file, command)
+            logger = Logger(run_path, config=None if resume_path else config,
+                            resume=resume_path is not None, wandb=wandb)
+        except FileExistsError:
+            raise UserError(f"{run_path} already holds a run: resume it with --path {run_path}, "
+                            "or pick another --name or --seed") from None
+        cleanup.callback(logger.close)
+        trainer_object.initialize(agent_object, environment_object, test_environment_object, logger, run_path)
+        if checkpoint_file is not None:
+            try:
+                trainer_object.load(checkpoint.load(checkpoint_file))
+            except checkpoint.CheckpointError as error:
+                raise UserError(str(error)) from None
+            except (KeyError, RuntimeError, ValueError) as error:
+                raise UserError(f"checkpoint {checkpoint_file} does not fit this agent and env: "
+                                f"{_describe(error)}") from None
+            Logger.log(f"Resuming {run_path} from {checkpoint_file}")
+            _record_resume(run_path, checkpoint_file, command)
 
-    scope.update(agent=agent_object, environment=environment_object, test_environment=test_environment_object,
-                 trainer=trainer_object, logger=logger)
-    try:
+        scope.update(agent=agent_object, environment=environment_object, test_environment=test_environment_object,
+                     trainer=trainer_object, logger=logger)
         execute("before_training", before_training, scope)
         trainer_object.run()
         execute("after_training", after_training, scope)
-    finally:
-        logger.close()
-        environment_object.close()
-        test_environment_object.close()
     return run_path
 
 

@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -13,6 +14,23 @@ from tonic_trl import checkpoint, seeding
 
 class TrainingError(Exception):
     """Training stopped on bad numbers (NaN actions or losses); a last checkpoint was saved."""
+
+
+class _FiniteActions(TensorDictModuleBase):
+    """Runs a policy and refuses non-finite actions before the env steps with them (an env
+    fed NaN actions fails on its NaN observation instead, which hides the cause)."""
+
+    def __init__(self, policy, key):
+        super().__init__()
+        self.policy, self.key = policy, key
+        self.in_keys, self.out_keys = list(policy.in_keys), list(policy.out_keys)
+        self.active = True
+
+    def forward(self, tensordict):
+        tensordict = self.policy(tensordict)
+        if self.active and not torch.isfinite(tensordict.get("action")).all():
+            raise FloatingPointError(f"non-finite value in '{self.key}'")
+        return tensordict
 
 
 class Trainer:
@@ -70,14 +88,20 @@ class Trainer:
 
     # The loop.
     def run(self):
+        if self.steps >= self.max_steps:
+            print(f"Nothing to do: {self.steps} steps done, the trainer's limit is {self.max_steps}")
+            return
         resume = self._resume_state
         if resume is not None:  # the env continues its episodes when the collector resets it
             _set_env_state(self.environment, resume["env"], continue_episodes=True)
             _set_env_state(self.test_environment, resume["test_env"], continue_episodes=False)
+        policy = _FiniteActions(self.agent.policy, "action")
+        policy.active = False  # the collector's probe call on made-up inputs is not checked
         collector = Collector(
-            self.environment, self.agent.policy, frames_per_batch=self.agent.steps_between_updates * self.workers,
+            self.environment, policy, frames_per_batch=self.agent.steps_between_updates * self.workers,
             total_frames=-1, exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
             auto_register_policy_transforms=False)
+        policy.active = True
         if resume is not None:  # after the collector's own policy call, which draws from the generators
             self._restore(resume)
             self._resume_state = None
@@ -173,10 +197,14 @@ class Trainer:
 
     def _test(self):
         env = self.test_environment
+        policy = _FiniteActions(self.agent.test_policy, "test/action")
         with set_exploration_type(self.agent.test_exploration), torch.no_grad():
             for _ in range(self.test_episodes):
-                episode = env.rollout(env.max_episode_steps, self.agent.test_policy,
-                                      break_when_any_done=True, auto_reset=True)
+                try:
+                    episode = env.rollout(env.max_episode_steps, policy,
+                                          break_when_any_done=True, auto_reset=True)
+                except FloatingPointError as error:  # a non-finite test action or observation
+                    self._fail(f"{error} during the test at step {self.steps}")
                 actions = episode.get("action").reshape(-1, episode.get("action").shape[-1])
                 if not torch.isfinite(actions).all():
                     self._fail(f"non-finite value in 'test/action' at step {self.steps}")
@@ -202,13 +230,14 @@ class Trainer:
     def save(self):
         """Writes checkpoints/step_<steps>.pt; returns its path."""
         path = checkpoint.path_for(self.path, self.steps)
+        # Reset before the state is written, so a resumed run counts to its next save from here.
+        self.steps_since_save = self.steps % self.save_steps
         checkpoint.save({
             "agent": self.agent.state_dict(), "trainer": self.state_dict(),
             "rng": seeding.global_rng_state(), "env": _env_state(self.environment),
             "test_env": _env_state(self.test_environment),
             "logger": self.logger.state_dict() if self.logger is not None else None,
         }, path, replace=self.replace_checkpoint)
-        self.steps_since_save = self.steps % self.save_steps
         self._call_hooks("checkpoint", path=path)
         return path
 

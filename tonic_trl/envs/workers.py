@@ -31,6 +31,7 @@ class Workers:
         self.action_high = space.high.astype(np.float32)
         self._action_scale = (self.action_high - self.action_low) / 2
         self._action_bias = (self.action_high + self.action_low) / 2
+        self._unit_bounds = bool((self.action_low == -1).all() and (self.action_high == 1).all())
         self.observation_size = int(np.prod(self.envs[0].observation_space.shape))
         self.action_size = int(np.prod(space.shape))
         count = len(self.envs)
@@ -67,6 +68,8 @@ class Workers:
     def env_actions(self, actions):
         if not self.scaled_actions:
             return actions
+        if self._unit_bounds:  # already [-1, 1]: only the clip is left to do
+            return actions.clip(-1.0, 1.0)
         return self._action_bias + self._action_scale * actions.clip(-1.0, 1.0)
 
     def step(self, actions, auto_reset=False):
