@@ -256,6 +256,7 @@ class ParallelWorkers:
                 pass
         for process in self.processes:
             process.join(timeout=5)
-            if process.is_alive():
+            if process.is_alive():  # stuck in an env call: stop it
                 process.terminate()
+                process.join(timeout=5)
         self.connections, self.processes = [], []
