@@ -24,9 +24,13 @@ def _import_suite():
         os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         from dm_control import suite
-    except ImportError as error:
-        raise ImportError("ControlSuite needs dm_control: pip install dm-control "
-                          f"({error})") from None
+    except ModuleNotFoundError as error:
+        if error.name and error.name.split(".")[0] == "dm_control":
+            raise ImportError("ControlSuite needs dm_control: pip install dm-control") from None
+        raise
+    except ImportError as error:  # installed but broken, e.g. a MUJOCO_GL renderer that does not load
+        raise ImportError(f"dm_control failed to import ({error}); if MUJOCO_GL is set, check that its "
+                          "renderer is installed (MUJOCO_GL=egl needs libegl1)") from None
     return suite
 
 
