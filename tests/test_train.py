@@ -368,9 +368,9 @@ def test_resume_from_an_older_checkpoint(capsys):
     run_ok(capsys, ["--path", part_path, "--trainer", long, "--checkpoint", "1000"])
     _, full_rows = read_log(os.path.join("Pendulum-v1", "full", "0"))
     _, part_rows = read_log(part_path)
-    # Rows 1000 and 2000 of the first run, then 2000 and 3000 again from the resume.
-    assert column(part_rows, "train/steps") == [1000, 2000, 2000, 3000]
-    assert without_time(part_rows[2:]) == without_time(full_rows[1:])
+    # The row past the checkpoint (2000) is dropped, then written again by the resume.
+    assert column(part_rows, "train/steps") == [1000, 2000, 3000]
+    assert without_time(part_rows) == without_time(full_rows)
     compare_final_checkpoints(os.path.join("Pendulum-v1", "full", "0"), part_path, 3000)
 
 

@@ -56,12 +56,20 @@ def _to_numpy(value):
     return np.asarray(value, dtype=np.float64).ravel()
 
 
+def _after(row, column, step):
+    try:
+        return float(row[column]) > step
+    except (IndexError, ValueError):
+        return False
+
+
 def _cell(value):
     return "" if value is None else str(value)  # str(float) is repr-exact
 
 
 class Logger:
-    def __init__(self, path, config=None, width=60, wandb=False, resume=False, show_table=True):
+    def __init__(self, path, config=None, width=60, wandb=False, resume=False, show_table=True,
+                 resume_step=None):
         self.path = os.fspath(path)
         self.csv_path = os.path.join(self.path, "log.csv")
         self.width = width
@@ -81,7 +89,7 @@ class Logger:
                 "or choose another path")
         os.makedirs(self.path, exist_ok=True)
         if exists:
-            self._read_existing_header()
+            self._read_existing_header(resume_step)
         if config is not None:
             atomic_write_text(os.path.join(self.path, "config.yaml"),
                               yaml.safe_dump(config, sort_keys=True))
@@ -96,14 +104,25 @@ class Logger:
             kwargs.update({} if wandb is True else dict(wandb))
             self._wandb_run = wandb_module.init(**kwargs)
 
-    def _read_existing_header(self):
+    def _read_existing_header(self, resume_step=None):
+        """Reads the header of an existing log. With `resume_step`, rows logged after that
+        step are dropped: the resumed run writes them again (else they would appear twice)."""
         with open(self.csv_path, "rb+") as file:
             data = file.read()
             # A crash mid-append can leave a partial last line: drop it so new rows stay aligned.
             if not data.endswith(b"\n"):
                 file.truncate(data.rfind(b"\n") + 1)
         with open(self.csv_path, newline="") as file:
-            self.columns = next(csv.reader(file), [])
+            rows = list(csv.reader(file))
+        self.columns = rows[0] if rows else []
+        if resume_step is None or "train/steps" not in self.columns:
+            return
+        column = self.columns.index("train/steps")
+        kept = [row for row in rows[1:] if not _after(row, column, resume_step)]
+        if len(kept) < len(rows) - 1:
+            text = io.StringIO()
+            csv.writer(text, lineterminator="\n").writerows([self.columns, *kept])
+            atomic_write_text(self.csv_path, text.getvalue())
 
     def store(self, key, value, stats=False):
         if key not in self._values:

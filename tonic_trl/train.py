@@ -143,17 +143,23 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             "seed": seed, "parallel": parallel, "sequential": sequential,
             "command": command or " ".join(sys.argv), "versions": versions()}}
         from tonic_trl.logger import Logger
+        state = None
+        if checkpoint_file is not None:
+            try:
+                state = checkpoint.load(checkpoint_file)
+            except checkpoint.CheckpointError as error:
+                raise UserError(str(error)) from None
         try:
-            logger = Logger(run_path, config=None if resume_path else config,
-                            resume=resume_path is not None, wandb=wandb)
+            logger = Logger(run_path, config=None if resume_path else config, resume=resume_path is not None,
+                            resume_step=None if state is None else state.get("trainer", {}).get("steps"), wandb=wandb)
         except FileExistsError:
             raise UserError(f"{run_path} already holds a run: resume it with --path {run_path}, "
                             "or pick another --name or --seed") from None
         cleanup.callback(logger.close)
         trainer_object.initialize(agent_object, environment_object, test_environment_object, logger, run_path)
-        if checkpoint_file is not None:
+        if state is not None:
             try:
-                trainer_object.load(checkpoint.load(checkpoint_file))
+                trainer_object.load(state)
             except checkpoint.CheckpointError as error:
                 raise UserError(str(error)) from None
             except (KeyError, RuntimeError, ValueError) as error:
