@@ -13,3 +13,12 @@ from tonic_trl.models.networks import MLP, Network, ObservationActionEncoder, Ob
 __all__ = ["MLP", "Network", "ObservationEncoder", "ObservationActionEncoder", "ValueHead",
            "DistributionalValueHead", "DeterministicPolicyHead", "GaussianPolicyHead",
            "DetachedScaleGaussianPolicyHead"]
+
+from tonic_trl.models.actor_critics import ActorCritic  # noqa: E402
+from tonic_trl.models.policies import GaussianPolicy  # noqa: E402
+
+__all__ += ["ActorCritic", "GaussianPolicy"]
+
+from tonic_trl.models.ensemble import Ensemble, StackedLinear  # noqa: E402
+
+__all__ += ["Ensemble", "StackedLinear"]

@@ -1,0 +1,129 @@
+"""Learning benchmark of the off-policy deterministic agents (DDPG, TD3, D4PG, TD4).
+
+    python benchmark/learn_off_policy.py run [--root /tmp/runs/learn_off_policy] [--only pendulum|cartpole]
+    python benchmark/learn_off_policy.py report [--root ...] > benchmark/results/learning_off_policy.md
+
+`run` trains every (task, agent, seed) one after the other with `python -m tonic_trl.train`
+at nice 10 and one torch thread, skipping runs whose log already reaches the last step;
+`report` prints the test-score curves (mean over 5 test episodes per epoch) as tables.
+
+- Pendulum-v1, 30k steps, 3 seeds, a short schedule: the first update phase at 1,000
+  steps and uniform actions until 1,000 steps (instead of Tonic's 10,000 and 20,000).
+  Target: a mean test score >= -250.
+- dm_control cartpole-swingup, 150k steps, 1 seed, Tonic's default schedule, D4PG and
+  TD4. Target: >= 700.
+"""
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+
+SHORT = ("replay=tonic_trl.replays.Buffer(steps_before_batches=1000{extra}), "
+         "exploration=tonic_trl.explorations.NormalActionNoise(start_steps=1000)")
+TASKS = {
+    "pendulum": dict(environment="tonic_trl.envs.Gym('Pendulum-v1')", name="Pendulum-v1", steps=30000,
+                     epoch_steps=2000, seeds=(0, 1, 2), agents=("DDPG", "TD3", "D4PG", "TD4"), short=True,
+                     target=-250),
+    "cartpole": dict(environment="tonic_trl.envs.ControlSuite('cartpole-swingup')", name="cartpole-swingup",
+                     steps=150000, epoch_steps=10000, seeds=(0,), agents=("D4PG", "TD4"), short=False,
+                     target=700),
+}
+HEADER = "import torch; torch.set_num_threads(1)"
+
+
+def agent_expression(agent, short):
+    if not short:
+        return f"tonic_trl.agents.{agent}()"
+    extra = ", return_steps=5" if agent in ("D4PG", "TD4") else ""
+    return f"tonic_trl.agents.{agent}({SHORT.format(extra=extra)})"
+
+
+def command(task, agent, seed):
+    spec = TASKS[task]
+    trainer = (f"tonic_trl.Trainer(steps={spec['steps']}, epoch_steps={spec['epoch_steps']}, "
+               f"save_steps={spec['steps']}, show_progress=False)")
+    return ["nice", "-n", "10", sys.executable, "-m", "tonic_trl.train", "--header", HEADER,
+            "--agent", agent_expression(agent, spec["short"]), "--environment", spec["environment"],
+            "--trainer", trainer, "--seed", str(seed), "--name", agent]
+
+
+def read_log(path):
+    try:
+        with open(os.path.join(path, "log.csv"), newline="") as file:
+            return list(csv.DictReader(file))
+    except FileNotFoundError:
+        return []
+
+
+def runs(only=None):
+    for task, spec in TASKS.items():
+        if only in (None, task):
+            for agent in spec["agents"]:
+                for seed in spec["seeds"]:
+                    yield task, agent, seed, os.path.join(spec["name"], agent, str(seed))
+
+
+def run(root, only):
+    os.makedirs(root, exist_ok=True)
+    for task, agent, seed, path in runs(only):
+        rows = read_log(os.path.join(root, path))
+        if rows and float(rows[-1]["train/steps"]) >= TASKS[task]["steps"]:
+            continue
+        if rows or os.path.exists(os.path.join(root, path)):
+            subprocess.run(["rm", "-rf", os.path.join(root, path)], check=True)
+        print(" ".join(repr(part) if " " in part else part for part in command(task, agent, seed)), flush=True)
+        with open(os.path.join(root, f"{task}-{agent}-{seed}.out"), "w") as out:
+            subprocess.run(command(task, agent, seed), cwd=root, stdout=out, stderr=subprocess.STDOUT, check=False)
+
+
+def report(root):
+    print("# Learning: off-policy deterministic agents\n")
+    print("Produced by `python benchmark/learn_off_policy.py run` then `report` (see its docstring).")
+    print("Each cell is the mean test score over 5 deterministic test episodes at the end of an epoch;")
+    print("steps are env steps. One torch thread per run, 2-core CPU shared with other jobs.\n")
+    for task, spec in TASKS.items():
+        print(f"## {spec['name']}\n")
+        agents = spec["agents"]
+        print("Commands (run in the run root; `--seed S` for each seed):\n")
+        for agent in agents:
+            print("```\n" + " ".join(f'"{part}"' if (" " in part or "(" in part) else part
+                                    for part in command(task, agent, 0)[3:]).replace(sys.executable, "python") +
+                  "\n```")
+        columns, table = [], {}
+        for _, agent, seed, path in (run_ for run_ in runs(task)):
+            rows = read_log(os.path.join(root, path))
+            columns.append(f"{agent} s{seed}")
+            for row in rows:
+                table.setdefault(int(float(row["train/steps"])), {})[columns[-1]] = float(row["test/episode_score/mean"])
+        print("\n| steps | " + " | ".join(columns) + " |")
+        print("|---" * (len(columns) + 1) + "|")
+        for steps in sorted(table):
+            cells = [f"{table[steps][column]:.0f}" if column in table[steps] else "" for column in columns]
+            print(f"| {steps} | " + " | ".join(cells) + " |")
+        print("\nSummary (target: mean test score >= "
+              f"{spec['target']} within {spec['steps']:,} steps):\n")
+        print("| run | final score | best score | first epoch at target | seconds | steps/s |")
+        print("|---|---|---|---|---|---|")
+        for _, agent, seed, path in runs(task):
+            rows = read_log(os.path.join(root, path))
+            if not rows:
+                print(f"| {agent} s{seed} | not run | | | | |")
+                continue
+            scores = [float(row["test/episode_score/mean"]) for row in rows]
+            reached = [int(float(row["train/steps"])) for row, score in zip(rows, scores) if score >= spec["target"]]
+            seconds = float(rows[-1]["train/seconds"])
+            steps = float(rows[-1]["train/steps"])
+            print(f"| {agent} s{seed} | {scores[-1]:.0f} | {max(scores):.0f} | "
+                  f"{reached[0] if reached else 'not reached'} | {seconds:.0f} | {steps / seconds:.0f} |")
+        print()
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=["run", "report"])
+    parser.add_argument("--root", default="/tmp/runs/learn_off_policy")
+    parser.add_argument("--only", choices=list(TASKS))
+    args = parser.parse_args()
+    run(args.root, args.only) if args.action == "run" else report(args.root)

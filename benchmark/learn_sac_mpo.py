@@ -1,0 +1,195 @@
+"""Learning benchmark of SAC and MPO through `python -m tonic_trl.train`.
+
+    nice -n 10 python benchmark/learn_sac_mpo.py run pendulum --root /tmp/sac_mpo_runs
+    nice -n 10 python benchmark/learn_sac_mpo.py run cartpole --root /tmp/sac_mpo_runs
+    nice -n 10 python benchmark/learn_sac_mpo.py run cheetah --root /tmp/sac_mpo_runs
+    nice -n 10 python benchmark/learn_sac_mpo.py run cheetah-sb3 --root /tmp/sac_mpo_runs
+    python benchmark/learn_sac_mpo.py report --root /tmp/sac_mpo_runs --output benchmark/results/learning_sac_mpo.md
+
+Experiments (each run one thread, one at a time per `run` call; finished runs are skipped):
+- pendulum: SAC and MPO on Pendulum-v1, seeds 0-2, 30k steps, with a short warm-up: the
+  first update phase at 1000 steps (Tonic: 10000) and, for SAC, uniform actions until
+  1000 steps (Tonic: 20000). Target: a test score >= -250.
+- cartpole: MPO with Tonic's defaults on ControlSuite('cartpole-swingup'), seed 0, 150k
+  steps. Target: >= 700.
+- cheetah: SAC with Tonic's defaults on HalfCheetah-v5, seed 0, 100k steps; cheetah-sb3:
+  Stable-Baselines3 SAC with its defaults, the same budget and seed, tested the same way
+  (5 deterministic episodes every 10k steps on a separate env).
+"""
+
+import argparse
+import csv
+import os
+import re
+import subprocess
+import sys
+import time
+
+PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
+SHORT_WARM_UP = {
+    "SAC": "tonic_trl.agents.SAC(replay=tonic_trl.replays.Buffer(steps_before_batches=1000), "
+           "exploration=tonic_trl.explorations.NoActionNoise(start_steps=1000))",
+    "MPO": "tonic_trl.agents.MPO(replay=tonic_trl.replays.Buffer(return_steps=5, steps_before_batches=1000))",
+}
+
+
+def trainer(steps, epoch_steps):
+    return f"tonic_trl.Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps={steps // 3}, show_progress=False)"
+
+
+# experiment -> list of (environment name, agent name, seed, train.py arguments, target)
+EXPERIMENTS = {
+    "pendulum": [("Pendulum-v1", agent, seed, ["--agent", SHORT_WARM_UP[agent], "--environment", PENDULUM,
+                                               "--trainer", trainer(30000, 2000)], -250)
+                 for seed in (0, 1, 2) for agent in ("SAC", "MPO")],
+    "cartpole": [("cartpole-swingup", "MPO", 0, ["--agent", "tonic_trl.agents.MPO()", "--environment",
+                                                 "tonic_trl.envs.ControlSuite('cartpole-swingup')",
+                                                 "--trainer", trainer(150000, 10000)], 700)],
+    "cheetah": [("HalfCheetah-v5", "SAC", 0, ["--agent", "tonic_trl.agents.SAC()", "--environment",
+                                              "tonic_trl.envs.Gym('HalfCheetah-v5')",
+                                              "--trainer", trainer(100000, 10000)], None)],
+}
+
+
+def command(arguments, seed):
+    return [sys.executable, "-m", "tonic_trl.train", *arguments, "--seed", str(seed)]
+
+
+def run(root, experiment, seeds=None):
+    os.makedirs(root, exist_ok=True)
+    environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    if experiment == "cheetah-sb3":
+        return run_sb3(root, seed=0, steps=100000, epoch_steps=10000)
+    for env_name, agent, seed, arguments, _ in EXPERIMENTS[experiment]:
+        if seeds is not None and seed not in seeds:
+            continue
+        path = os.path.join(root, env_name, agent, str(seed))
+        if os.path.isdir(os.path.join(path, "checkpoints")):
+            print(f"skip {path}: already trained", flush=True)
+            continue
+        print("run", " ".join(command(arguments, seed)), flush=True)
+        with open(os.path.join(root, f"{env_name}-{agent}-{seed}.out"), "w") as output:
+            subprocess.run(command(arguments, seed), cwd=root, env=environment, check=True,
+                           stdout=output, stderr=subprocess.STDOUT)
+
+
+def run_sb3(root, seed, steps, epoch_steps, test_episodes=5):
+    """SB3 SAC (its defaults: batch 256, 1 update per step from step 100, lr 3e-4, learned
+    alpha), tested like the Trainer: `test_episodes` deterministic episodes every
+    `epoch_steps` on an env seeded apart; writes a log.csv with the same columns."""
+    import gymnasium
+    import numpy as np
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+    path = os.path.join(root, "HalfCheetah-v5", "SB3-SAC", str(seed))
+    os.makedirs(path, exist_ok=True)
+    test_env = gymnasium.make("HalfCheetah-v5")
+    test_env.reset(seed=seed + 10000)
+    rows, start = [], time.monotonic()
+
+    class Test(BaseCallback):
+        def _on_step(self):
+            if self.num_timesteps % epoch_steps == 0:
+                scores = []
+                for _ in range(test_episodes):
+                    observation, _ = test_env.reset()
+                    done, score = False, 0.0
+                    while not done:
+                        action, _ = self.model.predict(observation, deterministic=True)
+                        observation, reward, terminated, truncated, _ = test_env.step(action)
+                        score, done = score + reward, terminated or truncated
+                    scores.append(score)
+                rows.append({"train/steps": self.num_timesteps, "test/episode_score/mean": float(np.mean(scores)),
+                             "train/seconds": time.monotonic() - start})
+                print(rows[-1], flush=True)
+            return True
+
+    model = SAC("MlpPolicy", gymnasium.make("HalfCheetah-v5"), seed=seed, verbose=0)
+    model.learn(steps, callback=Test())
+    with open(os.path.join(path, "log.csv"), "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def quote(argument):
+    """A shell word for `argument` (double quotes around Python snippets holding single ones)."""
+    if re.fullmatch(r"[\w.=/-]+", argument):
+        return argument
+    return f'"{argument}"' if "'" in argument else f"'{argument}'"
+
+
+def read_scores(path):
+    """(steps, test score mean, train seconds) per epoch of a run's log.csv."""
+    with open(os.path.join(path, "log.csv"), newline="") as file:
+        rows = list(csv.DictReader(file))
+    return [(int(float(row["train/steps"])), float(row["test/episode_score/mean"]), float(row["train/seconds"]))
+            for row in rows]
+
+
+def table(root, title, runs, target):
+    """One markdown table: steps x runs of test scores, and a summary line."""
+    logs = {label: read_scores(path) for label, path in runs if os.path.isfile(os.path.join(path, "log.csv"))}
+    if not logs:
+        return [f"## {title}", "", "(no finished run)", ""]
+    steps = sorted({step for scores in logs.values() for step, _, _ in scores})
+    lines = [f"## {title}", "", "| steps | " + " | ".join(logs) + " |", "|---" * (len(logs) + 1) + "|"]
+    for step in steps:
+        cells = [next((f"{score:.1f}" for s, score, _ in scores if s == step), "") for scores in logs.values()]
+        lines.append(f"| {step} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for label, scores in logs.items():
+        first = next((step for step, score, _ in scores if target is not None and score >= target), None)
+        reached = "" if target is None else (f", first >= {target} at {first} steps" if first else
+                                             f", never >= {target}")
+        lines.append(f"- {label}: best {max(s for _, s, _ in scores):.1f}, final {scores[-1][1]:.1f}{reached}, "
+                     f"{scores[-1][2] / 60:.0f} min for {scores[-1][0]} steps")
+    return lines + [""]
+
+
+def report(root, output):
+    lines = ["# SAC and MPO learning", "",
+             "Each cell: the mean score of the 5 deterministic test episodes of one epoch.", "",
+             "Commands (one thread per run, `nice -n 10`, run folders under the root):", "", "```"]
+    lines += [f"nice -n 10 python benchmark/learn_sac_mpo.py run {name} --root {root}"
+              for name in (*EXPERIMENTS, "cheetah-sb3")]
+    lines += [f"python benchmark/learn_sac_mpo.py report --root {root} --output benchmark/results/learning_sac_mpo.md",
+              "```", "", "Each tonic_trl run is `python -m tonic_trl.train ARGS --seed SEED` with:", ""]
+    for name, runs in EXPERIMENTS.items():
+        for env_name, agent, _, arguments, _ in runs[:2] if name == "pendulum" else runs:
+            lines.append(f"- {name}, {agent}: `{' '.join(map(quote, arguments))}`")
+    lines.append("")
+    for agent in ("SAC", "MPO"):
+        lines += table(root, f"Pendulum-v1, {agent} (short warm-up)",
+                       [(f"seed {seed}", os.path.join(root, "Pendulum-v1", agent, str(seed))) for seed in (0, 1, 2)],
+                       -250)
+    lines += table(root, "cartpole-swingup, MPO", [("seed 0", os.path.join(root, "cartpole-swingup", "MPO", "0"))], 700)
+    lines += table(root, "HalfCheetah-v5, SAC next to SB3 SAC",
+                   [("tonic_trl SAC", os.path.join(root, "HalfCheetah-v5", "SAC", "0")),
+                    ("SB3 SAC", os.path.join(root, "HalfCheetah-v5", "SB3-SAC", "0"))], None)
+    text = "\n".join(lines)
+    if output:
+        with open(output, "w") as file:
+            file.write(text)
+    print(text)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=("run", "report"))
+    parser.add_argument("experiment", nargs="?", choices=(*EXPERIMENTS, "cheetah-sb3"))
+    parser.add_argument("--root", default="/tmp/sac_mpo_runs")
+    parser.add_argument("--seeds", nargs="+", type=int, help="run only these seeds")
+    parser.add_argument("--output")
+    args = parser.parse_args()
+    if args.action == "run":
+        run(args.root, args.experiment, args.seeds)
+    else:
+        report(args.root, args.output)
+
+
+if __name__ == "__main__":
+    main()

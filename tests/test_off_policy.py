@@ -1,0 +1,576 @@
+"""Tests of the off-policy deterministic agents and their parts: the n-step Buffer (by hand
+and against Tonic's per-step loop), the update schedule, explorations, the twin-critic
+Ensemble, the DDPG/TD3/D4PG/TD4 losses (targets by hand, the categorical projection, TD4's
+lower-mean target), TD3's delay, smoke runs through `tonic_trl.train.main`, same-seed
+logs, exact resume, and TD4Loss on plain TorchRL modules without the Trainer."""
+
+import copy
+import csv
+import os
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from tonic_trl import checkpoint, explorations, losses, models
+from tonic_trl.agents import D4PG, DDPG, TD3, TD4
+from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
+from tonic_trl.losses import D4PGLoss, DDPGLoss, TD3Loss, TD4Loss, categorical_projection
+from tonic_trl.replays import Buffer
+from tonic_trl.train import main
+
+PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
+TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # on a loaded 2-core machine, 2 OpenMP threads are 10x slower
+    yield
+    torch.set_num_threads(threads)
+
+
+def batch(observations, actions, next_observations, rewards, terminated, truncated):
+    """A collector-like batch [W, T] from [W, T, ...] tensors."""
+    shape = rewards.shape[:2]
+    return TensorDict({
+        "observation": observations, "action": actions, "step_count": torch.zeros(*shape, 1, dtype=torch.long),
+        "next": {"observation": next_observations, "reward": rewards, "terminated": terminated,
+                 "truncated": truncated, "done": terminated | truncated}}, batch_size=shape)
+
+
+# ---------------------------------------------------------------------------
+# 1. The Buffer: n-step returns, schedule, sampling, state
+
+
+def hand_example():
+    """2 workers, 8 steps, next observations 100 + t. Worker 0: rewards 1..8, a termination
+    at t=2, a timeout at t=5; worker 1: rewards 10..80, no episode end."""
+    steps = torch.arange(8.0)
+    rewards = torch.stack([steps + 1, 10 * (steps + 1)])[..., None]
+    next_observations = (100 + steps).expand(2, 8)[..., None].clone()
+    terminated = torch.zeros(2, 8, 1, dtype=torch.bool)
+    truncated = torch.zeros(2, 8, 1, dtype=torch.bool)
+    terminated[0, 2], truncated[0, 5] = True, True
+    observations = steps.expand(2, 8)[..., None].clone()
+    return batch(observations, -observations, next_observations, rewards, terminated, truncated)
+
+
+def stored(buffer, key):
+    """A stored entry as [W, size] (worker-major), for reading by eye."""
+    return buffer.storage._storage.get(key)[:buffer.size, :, 0].T
+
+
+def test_n_step_returns_by_hand_across_a_termination_a_timeout_and_batches():
+    buffer = Buffer(size=100, return_steps=3, discount_factor=0.5)
+    buffer.initialize(0)
+    data = hand_example()
+    buffer.extend(data[:, :4])
+    # After the first batch the newest transitions hold partial returns (k < 3).
+    assert stored(buffer, ("next", "reward")).tolist() == [[2.75, 3.5, 3, 4], [27.5, 45, 50, 40]]
+    assert stored(buffer, ("next", "discount")).tolist() == [[0, 0, 0, 0.5], [0.125, 0.125, 0.25, 0.5]]
+    assert stored(buffer, ("next", "observation")).tolist() == [[102, 102, 102, 103], [102, 103, 103, 103]]
+    buffer.extend(data[:, 4:])
+    # t=0..2: the termination at t=2 stops the sum and zeroes the discount; t=3..5: the
+    # timeout at t=5 stops it but keeps gamma^k and its true final observation 105; t=6, 7:
+    # the newest, partial; worker 1: plain 3-step returns. Transition t=3 grew across batches.
+    assert stored(buffer, ("next", "reward")).tolist() == [
+        [2.75, 3.5, 3, 8, 8, 6, 11, 8], [27.5, 45, 62.5, 80, 97.5, 115, 110, 80]]
+    assert stored(buffer, ("next", "discount")).tolist() == [
+        [0, 0, 0, 0.125, 0.25, 0.5, 0.25, 0.5], [0.125] * 6 + [0.25, 0.5]]
+    assert stored(buffer, ("next", "observation")).tolist() == [
+        [102, 102, 102, 105, 105, 105, 107, 107], [102, 103, 104, 105, 106, 107, 107, 107]]
+    assert stored(buffer, "observation").tolist() == [list(range(8))] * 2
+    assert stored(buffer, "action").tolist() == [[-t for t in range(8)]] * 2
+
+
+def tonic_store_loop(data, size, return_steps, discount_factor):
+    """Tonic's Buffer.store + accumulate_n_steps, literally, one env step at a time (numpy)."""
+    workers, steps = data.shape
+    rows = size // workers
+    columns = {"observations": data["observation"], "next_observations": data["next", "observation"],
+               "rewards": data["next", "reward"][..., 0], "terminations": data["next", "terminated"][..., 0],
+               "resets": data["next", "done"][..., 0]}
+    columns = {key: value.transpose(0, 1).numpy().astype(np.float32) for key, value in columns.items()}
+    columns["discounts"] = (1 - columns.pop("terminations")) * np.float32(discount_factor)
+    arrays = {key: np.full((rows, *value.shape[1:]), np.nan, np.float32) for key, value in columns.items()}
+    index = size_ = 0
+    for step in range(steps):
+        new = {key: value[step] for key, value in columns.items()}
+        for key, value in new.items():
+            arrays[key][index] = value
+        masks = np.ones(workers, np.float32)
+        for offset in range(min(size_, return_steps - 1)):
+            row = (index - offset - 1) % rows
+            masks *= 1 - arrays["resets"][row]
+            arrays["rewards"][row] = arrays["rewards"][row] + arrays["discounts"][row] * new["rewards"] * masks
+            arrays["discounts"][row] = np.where(masks, arrays["discounts"][row] * new["discounts"],
+                                                arrays["discounts"][row])
+            arrays["next_observations"][row] = np.where(masks[:, None], new["next_observations"],
+                                                        arrays["next_observations"][row])
+        index, size_ = (index + 1) % rows, min(size_ + 1, rows)
+    return arrays
+
+
+@pytest.mark.parametrize("size", [1000, 124])  # 124: the ring wraps around within the batches
+def test_n_step_returns_equal_tonics_loop_exactly(size):
+    generator = torch.Generator().manual_seed(0)
+    workers, steps = 2, 150
+
+    def draw(*shape):
+        return torch.randn(workers, steps, *shape, generator=generator)
+
+    data = batch(draw(3), draw(1), draw(3), draw(1), torch.rand(workers, steps, 1, generator=generator) < 0.05,
+                 torch.rand(workers, steps, 1, generator=generator) < 0.05)
+    buffer = Buffer(size=size, return_steps=5)
+    buffer.initialize(0)
+    for start in range(0, steps, 50):
+        buffer.extend(data[:, start:start + 50])
+    expected = tonic_store_loop(data, size, 5, 0.99)
+    rows = buffer.size
+    stored_ = buffer.storage._storage[:rows]
+    assert np.array_equal(stored_["next", "reward"][..., 0].numpy(), expected["rewards"][:rows])
+    assert np.array_equal(stored_["next", "discount"][..., 0].numpy(), expected["discounts"][:rows])
+    assert np.array_equal(stored_["next", "observation"].numpy(), expected["next_observations"][:rows])
+    assert np.array_equal(stored_["observation"].numpy(), expected["observations"][:rows])
+
+
+def test_one_step_buffer_stores_gamma_times_not_terminated_never_done():
+    buffer = Buffer(size=100, discount_factor=0.5)
+    buffer.initialize(0)
+    buffer.extend(hand_example()[0])  # unbatched [T]: one worker
+    assert buffer.workers == 1
+    assert stored(buffer, ("next", "reward")).tolist() == [list(range(1, 9))]
+    assert stored(buffer, ("next", "discount")).tolist() == [[0.5, 0.5, 0, 0.5, 0.5, 0.5, 0.5, 0.5]]
+
+
+def test_capacity_is_split_across_workers_and_sampling_is_uniform_with_replacement():
+    buffer = Buffer(size=9, batch_iterations=4, batch_size=1000)
+    buffer.initialize(0)
+    buffer.extend(hand_example()[:, :2])
+    assert buffer.rows == 4  # 9 // 2 rows, as Tonic
+    batches = buffer.batches()
+    assert len(batches) == 4 and all(part.shape == (1000,) for part in batches)
+    observations = torch.cat([part["observation"][:, 0] for part in batches])
+    counts = torch.bincount(observations.long(), minlength=2)
+    assert counts.sum() == 4000 and (counts - 2000).abs().max() < 150  # 2 rows x 2 workers, uniform
+    buffer.extend(hand_example()[:, 2:6])  # wraps: rows now hold t = 4, 5, 2, 3
+    seen = torch.cat([part["observation"][:, 0] for part in buffer.batches()]).unique().tolist()
+    assert seen == [2, 3, 4, 5]
+
+
+def test_update_phases_follow_tonics_ready_on_the_step_counter():
+    buffer = Buffer()  # phases from 10000 steps, every 50
+    buffer.initialize(0)
+    one_worker = TensorDict(batch_size=[50])
+    counters = [buffer.phases(steps, one_worker) for steps in range(50, 10151, 50)]
+    assert sum(map(len, counters)) == 4 and counters[198:] == [[], [10000], [10050], [10100], [10150]]
+    buffer = Buffer(steps_before_batches=1000)
+    buffer.initialize(0)
+    two_workers = TensorDict(batch_size=[2, 50])  # 100 steps per batch: 2 phases per batch, as Tonic
+    assert [buffer.phases(steps, two_workers) for steps in (900, 1000, 1100)] == [[], [1000], [1050, 1100]]
+
+
+def test_buffer_state_round_trip_and_without_data():
+    buffer = Buffer(size=100, return_steps=3)
+    buffer.initialize(0)
+    buffer.extend(hand_example()[:, :5])
+    buffer.phases(10000, TensorDict(batch_size=[2, 5]))
+    state = copy.deepcopy(buffer.state_dict())
+    restored = Buffer(size=100, return_steps=3)
+    restored.load_state_dict(state)
+    for part in (buffer, restored):  # the tail carries on the n-step returns exactly
+        part.extend(hand_example()[:, 5:])
+    assert (restored.storage._storage[:8] == buffer.storage._storage[:8]).all()
+    assert (restored.batches()[0] == buffer.batches()[0]).all()
+    assert restored.last_steps == buffer.last_steps == 10000
+    light = Buffer(size=100, return_steps=3, checkpoint=False)
+    light.initialize(0)
+    light.extend(hand_example())
+    assert light.state_dict()["data"] is None
+    empty = Buffer(size=100, return_steps=3, checkpoint=False)
+    empty.load_state_dict(light.state_dict())
+    assert empty.storage is None and empty.size == 0
+
+
+# ---------------------------------------------------------------------------
+# 2. Explorations
+
+
+class ConstantPolicy(nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+
+    def forward(self, observation):
+        return torch.full((*observation.shape[:-1], 2), self.value)
+
+
+def policy_module(value):
+    return TensorDictModule(ConstantPolicy(value), in_keys=["observation"], out_keys=["action"])
+
+
+def act(module, workers=2, step_count=(3, 3)):
+    inputs = TensorDict({"observation": torch.zeros(workers, 3),
+                         "step_count": torch.tensor(step_count).reshape(workers, 1)}, [workers])
+    with set_exploration_type(ExplorationType.RANDOM):
+        return module(inputs)["action"]
+
+
+def test_uniform_actions_while_the_step_counter_is_at_most_start_steps():
+    exploration = explorations.NormalActionNoise(scale=0.0, start_steps=3).initialize(policy_module(0.5), 2, 0)
+    actions = [act(exploration) for _ in range(3)]  # counters 0, 2, 4 (two workers)
+    assert not torch.equal(actions[0], actions[1]) and actions[0].abs().max() <= 1
+    assert (actions[2] == 0.5).all()  # 4 > 3: the policy's action
+    assert exploration.steps == 6
+    with set_exploration_type(ExplorationType.DETERMINISTIC):  # tests: no noise, no counting
+        clipped = explorations.NoActionNoise(start_steps=None).initialize(policy_module(3.0), 2, 0)
+        assert (exploration(TensorDict({"observation": torch.zeros(3)}))["action"] == 0.5).all()
+    assert (act(clipped) == 1).all() and exploration.steps == 6
+
+
+def test_normal_noise_and_state():
+    exploration = explorations.NormalActionNoise(scale=0.1, start_steps=None).initialize(policy_module(0.0), 2, 0)
+    state = copy.deepcopy(exploration.state_dict())
+    noise = torch.cat([act(exploration) for _ in range(500)])
+    assert abs(noise.std().item() - 0.1) < 0.01 and abs(noise.mean().item()) < 0.01
+    exploration.load_state_dict(state)
+    assert torch.equal(act(exploration), noise[:2])
+
+
+def test_ornstein_uhlenbeck_noise_restarts_per_worker_at_episode_start():
+    exploration = explorations.OrnsteinUhlenbeckActionNoise(start_steps=None).initialize(policy_module(0.0), 2, 0)
+    for _ in range(20):
+        act(exploration)
+    before = exploration.noise.clone()
+    generator = copy.deepcopy(exploration.generator)
+    after = act(exploration, step_count=(0, 7))  # worker 0 starts an episode
+    draws = torch.randn(2, 2, generator=generator).clamp(-2, 2)
+    step = 0.1 * 0.01 ** 0.5 * draws
+    assert torch.allclose(after[0], step[0])  # from 0
+    assert torch.allclose(after[1], before[1] - 0.15 * before[1] * 0.01 + step[1])
+    assert torch.equal(exploration.state_dict()["_extra_state"]["noise"], after)
+
+
+# ---------------------------------------------------------------------------
+# 3. Ensemble and losses
+
+
+def small_critic(observation_size=3, action_size=2, outputs=1, normalizer=None):
+    torso = models.MLP(observation_size + action_size, (16, 16), nn.ReLU)
+    head = models.ValueHead(16) if outputs == 1 else models.DistributionalValueHead(16, -10.0, 10.0, outputs)
+    return models.Network(models.ObservationActionEncoder(normalizer), torso, head)
+
+
+def small_actor(observation_size=3, action_size=2, normalizer=None):
+    return models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, (16,), nn.ReLU),
+                          models.DeterministicPolicyHead(16, action_size))
+
+
+def transitions(size=8, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    return TensorDict({
+        "observation": torch.randn(size, 3, generator=generator),
+        "action": torch.rand(size, 2, generator=generator) * 2 - 1,
+        "next": {"observation": torch.randn(size, 3, generator=generator),
+                 "reward": torch.randn(size, 1, generator=generator),
+                 "discount": (torch.rand(size, 1, generator=generator) < 0.8) * 0.99}}, [size])
+
+
+def test_ensemble_equals_its_members():
+    critics = [small_critic(), small_critic()]
+    ensemble = models.Ensemble(critics)
+    observation, action = torch.randn(4, 5, 3), torch.randn(4, 5, 2)
+    outputs = ensemble(observation, action)
+    assert outputs.shape == (2, 4, 5, 1)
+    for index, critic in enumerate(critics):
+        assert torch.allclose(outputs[index], critic(observation, action), atol=1e-6)
+    with ensemble.member(1):
+        alone = ensemble(observation, action)
+    assert alone.shape == (1, 4, 5, 1)
+    assert torch.allclose(alone[0], outputs[1])
+    with ensemble.member(0):
+        ensemble(observation, action.requires_grad_()).sum().backward()
+    assert all(parameter.grad is None for parameter in ensemble.parameters())  # detached weights
+    assert action.grad is not None
+
+
+def test_ddpg_and_td3_critic_targets_by_hand():
+    actor, critic = small_actor(), small_critic()
+    data = transitions()
+    loss = DDPGLoss(actor, critic)
+    with torch.no_grad():
+        for parameter in loss.qvalue_network.parameters():
+            parameter.add_(0.1)  # online and target critics now differ
+    target_critic = copy.deepcopy(critic)
+    next_actions = actor(data["next", "observation"])
+    targets = data["next", "reward"] + data["next", "discount"] * target_critic(data["next", "observation"], next_actions)
+    online = loss.qvalue_network(data["observation"], data["action"])[0]
+    value, metrics = loss.critic_loss(data)
+    assert torch.allclose(value, (online - targets).square().mean())
+    assert torch.allclose(metrics["q"], online.mean())
+    actor_value, _ = loss.actor_loss(data)
+    assert torch.allclose(actor_value, -loss.qvalue_network(data["observation"], actor(data["observation"]))[0].mean())
+
+    critics = [small_critic(), small_critic()]
+    twin = TD3Loss(actor, critics, target_action_noise=0.0)
+    lowest = torch.minimum(*(critic(data["next", "observation"], next_actions) for critic in critics))
+    targets = data["next", "reward"] + data["next", "discount"] * lowest
+    value, metrics = twin.critic_loss(data)
+    expected = sum((critic(data["observation"], data["action"]) - targets).square().mean() for critic in critics)
+    assert torch.allclose(value, expected) and set(metrics) == {"loss", "q1", "q2"}
+    # Twin critics given as one module are copies with fresh initial weights.
+    fresh = TD3Loss(actor, small_critic()).qvalue_network.network.torso[0].weight
+    assert not torch.equal(fresh[0], fresh[1])
+
+
+def test_target_updates_are_polyak_and_td3_target_noise_is_clipped():
+    actor, critic = small_actor(), small_critic()
+    loss = TD3Loss(actor, [critic, small_critic()], target_coeff=0.25, target_action_noise=10.0)
+    target_before = [parameter.clone() for parameter in loss.target_actor_network.parameters()]
+    with torch.no_grad():
+        for parameter in actor.parameters():
+            parameter.add_(1.0)
+    loss.update_targets()
+    for before, target, online in zip(target_before, loss.target_actor_network.parameters(), actor.parameters()):
+        assert torch.allclose(target, 0.75 * before + 0.25 * online)
+    next_state = transitions(1000)["next"]
+    torch.manual_seed(1)
+    noisy = loss._next_actions(next_state)
+    clean = loss.target_actor_network(next_state["observation"])
+    torch.manual_seed(1)
+    noise = (10.0 * torch.randn(clean.shape)).clamp(-0.5, 0.5)
+    assert torch.equal(noisy, (clean + noise).clamp(-1, 1))  # a' = clip(mu'(s') + clip(noise), -1, 1)
+
+
+def dense_projection(atoms, probabilities, support):
+    """Tonic §1.6 literally: z_i gets sum_j p_j clamp(1 - |Tz_j - z_i| / spacing, 0, 1)."""
+    atoms = atoms.clamp(support[0], support[-1])
+    spacing = support[1] - support[0]
+    weights = (1 - (atoms[:, None, :] - support[None, :, None]).abs() / spacing).clamp(0, 1)
+    return (weights * probabilities[:, None, :]).sum(-1)
+
+
+def test_categorical_projection_by_hand_with_clipping():
+    support = torch.tensor([-2.0, -1.0, 0.0, 1.0, 2.0])
+    probabilities = torch.tensor([[0.1, 0.2, 0.3, 0.25, 0.15]] * 3)
+    rewards, discounts = torch.tensor([0.5, -3.0, 0.25]), torch.tensor([1.0, 0.5, 0.0])
+    atoms = rewards[:, None] + discounts[:, None] * support
+    projected = categorical_projection(atoms, probabilities, support)
+    expected = torch.tensor([
+        [0.05, 0.15, 0.25, 0.275, 0.275],  # atoms -1.5 .. 2.5: halves to neighbours; 2.5 clipped to vmax
+        [1.0, 0.0, 0.0, 0.0, 0.0],  # all below vmin: everything on vmin
+        [0.0, 0.0, 0.75, 0.25, 0.0]])  # a terminal (d = 0): r = 0.25 split between 0 and 1
+    assert torch.allclose(projected, expected, atol=1e-6)
+    # Tonic's support, random shifts: the dense formula of §1.6.
+    support = torch.linspace(-150.0, 150.0, 51)
+    generator = torch.Generator().manual_seed(0)
+    probabilities = torch.softmax(torch.randn(64, 51, generator=generator), -1)
+    atoms = 100 * torch.randn(64, 1, generator=generator) + torch.rand(64, 1, generator=generator) * support
+    projected = categorical_projection(atoms, probabilities, support)
+    assert torch.allclose(projected, dense_projection(atoms, probabilities, support), atol=1e-5)
+    assert torch.allclose(projected.sum(-1), torch.ones(64))
+
+
+class Fixed(nn.Module):
+    def __init__(self, outputs):
+        super().__init__()
+        self.outputs = outputs
+
+    def forward(self, *inputs):
+        return self.outputs
+
+
+def test_td4_target_comes_from_the_lower_mean_target_critic_per_sample():
+    loss = TD4Loss(small_actor(), [small_critic(outputs=5), small_critic(outputs=5)],
+                   support=torch.linspace(-2.0, 2.0, 5))
+    low, high = torch.tensor([5.0, 1, 0, 0, 0]), torch.tensor([0.0, 0, 0, 1, 5])
+    next_outputs = torch.stack([torch.stack([low, high]), torch.stack([high, low])])  # [2 critics, 2 samples, K]
+    reward, discount = torch.tensor([0.5, 0.5]), torch.tensor([0.9, 0.9])
+    targets = loss._targets_from(next_outputs, reward, discount)
+    atoms = reward[:, None] + discount[:, None] * loss.support
+    low_probabilities = torch.softmax(low, -1).expand(2, 5)
+    assert torch.allclose(targets, categorical_projection(atoms, low_probabilities, loss.support))
+    # Both online critics are trained on that one target: the loss is the sum of their CEs.
+    data = transitions(2)
+    data["next", "reward"], data["next", "discount"] = reward[:, None], discount[:, None]
+    loss._target_qvalue_network = Fixed(next_outputs)
+    value, metrics = loss.critic_loss(data)
+    logits = loss.qvalue_network(data["observation"], data["action"])
+    expected = -(targets * torch.log_softmax(logits, -1)).sum(-1).mean(-1).sum()
+    assert torch.allclose(value, expected) and set(metrics) == {"loss", "q1", "q2"}
+
+
+def test_d4pg_actor_maximizes_the_expected_value():
+    loss = D4PGLoss(small_actor(), small_critic(outputs=7), support=torch.linspace(-3.0, 3.0, 7))
+    data = transitions()
+    value, _ = loss.actor_loss(data)
+    logits = loss.qvalue_network(data["observation"], loss.actor_network(data["observation"]))[0]
+    assert torch.allclose(value, -(torch.softmax(logits, -1) * loss.support).sum(-1).mean())
+
+
+# ---------------------------------------------------------------------------
+# 4. Agents: TD3's delay, smoke runs, determinism, exact resume
+
+
+def specs():
+    from torchrl.data import Bounded, Composite, Unbounded
+    observation_spec = Composite(observation=Unbounded((3,)), step_count=Unbounded((1,), dtype=torch.int64))
+    return observation_spec, Bounded(-torch.ones(2), torch.ones(2), shape=(2,))
+
+
+def count_calls(agent):
+    counts = {"critic": 0, "actor": 0, "targets": 0}
+    for name, method in (("critic", "critic_loss"), ("actor", "actor_loss"), ("targets", "update_targets")):
+        original = getattr(agent.loss, method)
+
+        def counted(*args, original=original, name=name):
+            counts[name] += 1
+            return original(*args)
+        setattr(agent.loss, method, counted)
+    return counts
+
+
+@pytest.mark.parametrize("agent_class, expected", [(TD3, (50, 25, 25)), (DDPG, (50, 50, 50)),
+                                                   (TD4, (50, 25, 25)), (D4PG, (50, 50, 50))])
+def test_update_counts_in_one_phase(agent_class, expected):
+    agent = agent_class(replay=Buffer(steps_before_batches=50, batch_size=8))
+    agent.initialize(*specs(), seed=0)
+    counts = count_calls(agent)
+    generator = torch.Generator().manual_seed(0)
+    data = batch(torch.randn(1, 50, 3, generator=generator), torch.rand(1, 50, 2, generator=generator),
+                 torch.randn(1, 50, 3, generator=generator), torch.randn(1, 50, 1, generator=generator),
+                 torch.zeros(1, 50, 1, dtype=torch.bool), torch.zeros(1, 50, 1, dtype=torch.bool))
+    metrics = agent.update(data, 50)  # exactly one phase
+    assert (counts["critic"], counts["actor"], counts["targets"]) == expected
+    assert metrics["critic/loss"].shape == (expected[0],) and metrics["actor/loss"].shape == (expected[1],)
+    assert agent.exploration.steps == 50
+    assert agent.update(data[:, :10], 60) == {}  # not 50 steps since the last phase
+
+
+def short(agent, extra=""):
+    return (f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Buffer(size=20000, batch_size=32, "
+            f"steps_before_batches=300{extra}), exploration=tonic_trl.explorations.NormalActionNoise(start_steps=300))")
+
+
+def trainer(steps, save_steps=None, epoch_steps=500):
+    return (f"tonic_trl.Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps={save_steps or steps}, "
+            "test_episodes=1, show_progress=False)")
+
+
+def read_log(path):
+    with open(os.path.join(path, "log.csv"), newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def without_time(rows):
+    return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
+
+
+@pytest.fixture
+def in_tmp_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(RUN_PATH_VARIABLE, str(tmp_path))
+    return tmp_path
+
+
+@pytest.mark.parametrize("agent, flags", [("DDPG", []), ("TD3", ["--sequential", "2"]), ("D4PG", []),
+                                          ("TD4", [])])
+def test_smoke_runs_through_train_main(in_tmp_path, agent, flags):
+    assert main(["--agent", short(agent), "--environment", PENDULUM, "--trainer", trainer(500, epoch_steps=250),
+                 *flags]) == 0
+    name = agent + ("-1x2" if flags else "")
+    rows = read_log(os.path.join("Pendulum-v1", name, "0"))
+    keys = {"actor/loss", "critic/loss", *(("critic/q1", "critic/q2") if agent in ("TD3", "TD4") else ("critic/q",))}
+    assert keys <= set(rows[-1]) and all(np.isfinite(float(rows[-1][key])) for key in keys)
+    assert float(rows[-1]["train/steps"]) == (300 if flags else 500)  # batches of 100 steps with 2 workers
+
+
+def test_control_suite_smoke_run(in_tmp_path):
+    arguments = ["--agent", short("TD4"), "--environment", "tonic_trl.envs.ControlSuite('cartpole-swingup')",
+                 "--trainer", trainer(400, epoch_steps=400).replace("test_episodes=1", "test_episodes=0")]
+    assert main(arguments) == 0
+
+
+def test_same_seed_same_log(in_tmp_path):
+    arguments = ["--agent", short("TD3", ", return_steps=3"), "--environment", PENDULUM,
+                 "--trainer", trainer(800, epoch_steps=400)]
+    for name in ("first", "second"):
+        assert main([*arguments, "--name", name]) == 0
+    first, second = (read_log(os.path.join("Pendulum-v1", name, "0")) for name in ("first", "second"))
+    assert without_time(first) == without_time(second) and len(first) == 2
+    assert main([*arguments, "--name", "other", "--seed", "1"]) == 0
+    other = read_log(os.path.join("Pendulum-v1", "other", "1"))
+    assert other[-1]["critic/loss"] != first[-1]["critic/loss"]
+
+
+def assert_same(a, b, where="state"):
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
+        for key in a:
+            assert_same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for index, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{index}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), f"{where}: tensors differ"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def test_exact_resume_td3_with_its_replay(in_tmp_path):
+    agent = short("TD3", ", return_steps=3")  # the n-step tail is part of the state too
+    assert main(["--agent", agent, "--environment", PENDULUM, "--trainer", trainer(1000, 500), "--name", "full"]) == 0
+    assert main(["--agent", agent, "--environment", PENDULUM, "--trainer", trainer(500, 500), "--name", "part"]) == 0
+    part = os.path.join("Pendulum-v1", "part", "0")
+    assert main(["--path", part, "--trainer", trainer(1000, 500)]) == 0
+    full = os.path.join("Pendulum-v1", "full", "0")
+    assert without_time(read_log(part)) == without_time(read_log(full))
+    states = [checkpoint.load(os.path.join(path, "checkpoints", "step_1000.pt")) for path in (full, part)]
+    assert states[0]["agent"]["replay"]["data"] is not None  # the replay is saved by default
+    assert states[0]["agent"]["replay"]["size"] == 1000
+    for key in ("agent", "rng", "env"):
+        assert_same(states[0][key], states[1][key], key)
+
+
+# ---------------------------------------------------------------------------
+# 5. TD4Loss with plain TorchRL modules, no Trainer (the README snippet)
+
+
+def test_td4_loss_with_plain_torchrl_modules():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+    from torchrl.modules import MLP
+
+    torch.manual_seed(0)
+    env = TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=50))
+    actor = TensorDictModule(nn.Sequential(MLP(in_features=3, out_features=1, num_cells=[64, 64],
+                                               activation_class=nn.ReLU), nn.Tanh()),
+                             in_keys=["observation"], out_keys=["action"])
+    critic = TensorDictModule(MLP(in_features=4, out_features=51, num_cells=[64, 64], activation_class=nn.ReLU),
+                              in_keys=["observation", "action"], out_keys=["state_action_value"])
+    loss = TD4Loss(actor, critic)  # twin copies of the critic, freshly initialized
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=64)
+    replay.extend(env.rollout(200, break_when_any_done=False))  # truncated every 50 steps
+    optimizer = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    target = copy.deepcopy(list(loss.target_qvalue_network.parameters()))
+    for _ in range(5):
+        data = replay.sample()  # ("next", "terminated"): the discount is gamma * (1 - terminated)
+        values = loss(data)
+        total = values["loss_actor"] + values["loss_qvalue"]
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+        loss.update_targets()
+    assert torch.isfinite(total) and set(values.keys()) >= {"loss_actor", "loss_qvalue", "q1", "q2"}
+    assert not torch.equal(target[0], next(loss.target_qvalue_network.parameters()))
+    first = loss.qvalue_network.network[0].weight
+    assert not torch.equal(first[0], first[1])
+    assert len(list(loss.parameters())) == len(list(actor.parameters())) + len(list(loss.qvalue_network.parameters()))
+    env.close()

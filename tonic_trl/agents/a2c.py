@@ -1,0 +1,112 @@
+"""A2C, the base of the on-policy agents (Tonic §1.3)."""
+
+import torch
+from torch import nn
+from torchrl.envs.utils import ExplorationType
+
+from tonic_trl import losses, models, normalizers, replays, seeding
+from tonic_trl.agents.agent import Agent
+
+
+def default_model(observation_size, action_size):
+    """Tonic's on-policy actor-critic: MLP(64, 64, tanh) torsos, a state-independent Gaussian
+    scale, and one MeanStd observation normalizer shared by actor and critic."""
+    normalizer = normalizers.MeanStd(shape=observation_size)
+
+    def network(head):
+        torso = models.MLP(observation_size, (64, 64), nn.Tanh)
+        return models.Network(models.ObservationEncoder(normalizer), torso, head)
+
+    return models.ActorCritic(
+        actor=network(models.DetachedScaleGaussianPolicyHead(64, action_size)),
+        critic=network(models.ValueHead(64)), observation_normalizer=normalizer)
+
+
+def _stack(prefix, outputs):
+    """Per-iteration metrics, stacked (the logger averages them over the epoch, as Tonic's
+    one store per iteration did); a loss_* entry is logged as "loss"."""
+    keys = outputs[0].keys()
+    return {f"{prefix}/{'loss' if key.startswith('loss') else key}":
+            torch.stack([output.get(key) for output in outputs]) for key in keys}
+
+
+class A2C(Agent):
+    """Advantage Actor Critic (aka Vanilla Policy Gradient), https://arxiv.org/abs/1602.01783.
+
+    Each segment: one actor step on the full batch, then `batch_iterations` (80) critic steps.
+    Overrides, as in Tonic: `model(observation_size, action_size)` returns an ActorCritic;
+    `actor_loss(actor)` / `critic_loss(critic)` return LossModules; `actor_optimizer(params)` /
+    `critic_optimizer(params)` return optimizers; `replay` is a Segment.
+    """
+
+    test_exploration = ExplorationType.RANDOM  # Tonic tests on-policy agents with sampled actions
+    actor_keys = ("observation", "action", "advantage", "action_log_prob")
+
+    def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
+                 actor_optimizer=None, critic_optimizer=None):
+        self.model = model or default_model
+        self.replay = replay or replays.Segment()
+        self.actor_loss = actor_loss or losses.StochasticPolicyGradientLoss
+        self.critic_loss = critic_loss or losses.VRegressionLoss
+        self.actor_optimizer = actor_optimizer or (lambda params: torch.optim.Adam(params, lr=3e-4, fused=True))
+        self.critic_optimizer = critic_optimizer or (lambda params: torch.optim.Adam(params, lr=1e-3, fused=True))
+
+    @property
+    def steps_between_updates(self):
+        return self.replay.size
+
+    def initialize(self, observation_spec, action_spec, seed=None):
+        seed = 0 if seed is None else seed
+        with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
+            torch.manual_seed(seeding.derive(seed, 0))
+            self.model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
+        self.policy = models.GaussianPolicy(self.model.actor, seeding.derive(seed, 1))
+        self.test_policy = models.GaussianPolicy(self.model.actor, seeding.derive(seed, 2))
+        self.replay.initialize(seeding.derive(seed, 3))
+        self.actor_loss = self.actor_loss(self.model.actor)
+        self.critic_loss = self.critic_loss(self.model.critic)
+        self.actor_optimizer = self.actor_optimizer(self.model.actor.parameters())
+        self.critic_optimizer = self.critic_optimizer(self.model.critic.parameters())
+
+    def update(self, batch, steps):
+        normalizer = self.model.observation_normalizer
+        normalizer.record(batch.get("observation"))  # the acted-on observations
+        with torch.no_grad():  # the networks and normalizer as they were during collection
+            loc, scale = self.model.actor(batch.get("observation"))
+            log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
+            batch.update({"loc": loc, "scale": scale, "action_log_prob": log_prob})
+            values = self.model.critic(batch.get("observation"))
+            next_values = self.model.critic(batch.get(("next", "observation")))
+        self.replay.store(batch)
+        self.replay.compute_returns(values, next_values)
+        # Tonic skips actor steps when every advantage is 0 (an Adam step is not a no-op then).
+        self._train_actor = bool(batch.get("advantage").any())
+        metrics = self._update_actor_critic()
+        normalizer.update()  # after all gradient steps, so the first segment uses the identity
+        return metrics
+
+    def _update_actor_critic(self):
+        batch = self.replay.get_full(*self.actor_keys)
+        actor = self._step(self.actor_loss, self.actor_optimizer, batch, self._train_actor)
+        return {**_stack("actor", [actor]), **self._update_critic()}
+
+    def _update_critic(self):
+        critic = [self._step(self.critic_loss, self.critic_optimizer, batch)
+                  for batch in self.replay.get("observation", "value_target")]
+        return {**_stack("critic", critic), "critic/iterations": len(critic)}
+
+    @staticmethod
+    def _step(loss_module, optimizer, batch, train=True):
+        """One gradient step on the loss_* entry of loss_module(batch); returns its outputs."""
+        with torch.set_grad_enabled(train):
+            output = loss_module(batch)
+        if train:
+            optimizer.zero_grad()
+            next(value for key, value in output.items() if key.startswith("loss")).backward()
+            optimizer.step()
+        return output.detach()
+
+    def stateful(self):
+        return {"model": self.model, "actor_optimizer": self.actor_optimizer,
+                "critic_optimizer": self.critic_optimizer, "policy": self.policy,
+                "test_policy": self.test_policy, "replay": self.replay}

@@ -1,0 +1,71 @@
+"""MPO (Abdolmaleki et al., 2018, https://arxiv.org/abs/1806.06920; action penalization from
+MO-MPO, https://arxiv.org/abs/2005.07513), as in Tonic: DDPG's replay loop with a Gaussian
+actor improved by MPO's E- and M-steps, and an ExpectedSARSA critic."""
+
+import torch
+
+from tonic_trl import losses, models, normalizers, replays, seeding
+from tonic_trl.agents import ddpg
+
+
+def default_model(observation_size, action_size):
+    normalizer = normalizers.MeanStd(shape=observation_size)
+    torso = models.MLP(observation_size, (256, 256), torch.nn.ReLU)
+    actor = models.Network(models.ObservationEncoder(normalizer), torso,
+                           models.GaussianPolicyHead(256, action_size))  # loc tanh, scale in [1e-4, 1]
+    return dict(actor=actor, critics=[ddpg.critic(observation_size, action_size, normalizer)], normalizer=normalizer)
+
+
+def adam(learning_rate):
+    return lambda parameters: torch.optim.Adam(parameters, lr=learning_rate, fused=True)
+
+
+class MPO(ddpg.DDPG):
+    """Maximum a Posteriori Policy Optimisation with Tonic's defaults (`losses.MPOLoss`).
+
+    Acts by sampling its Gaussian policy from the first step (no uniform warm-up, no
+    exploration noise); the replay keeps the unclipped samples, the env clips them. 5-step
+    returns. Each batch: a critic step (Adam 3e-4), an actor step (Adam 3e-4) together with
+    a step of the duals (their own Adam 1e-2; Tonic built that one from `actor_optimizer`
+    whenever one was given, ignoring `dual_optimizer`), then a soft target update of actor
+    and critic. Test action: the Gaussian's mean. The duals are in the checkpoint (Tonic
+    lost them), with the dual optimizer's state.
+    """
+
+    def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, dual_optimizer=None,
+                 critic_optimizer=None):
+        super().__init__(model=model or default_model,
+                         replay=replays.Buffer(return_steps=5) if replay is None else replay,
+                         loss=loss or losses.MPOLoss, actor_optimizer=actor_optimizer or adam(3e-4),
+                         critic_optimizer=critic_optimizer or adam(3e-4))
+        self.dual_optimizer_fn = dual_optimizer or adam(1e-2)
+        self.exploration = None  # set by initialize: the policy's own sampler
+
+    def initialize(self, observation_spec, action_spec, seed=None):
+        seed = 0 if seed is None else seed
+        with torch.random.fork_rng(devices=[]):  # initial weights from the seed, global stream untouched
+            torch.manual_seed(seeding.derive(seed, 0))
+            model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
+            self.loss = self.loss_fn(model["actor"], model["critics"])
+        self.normalizer = model.get("normalizer")
+        self.actor_optimizer = self.actor_optimizer_fn(self.loss.actor_network.parameters())
+        self.dual_optimizer = self.dual_optimizer_fn(self.loss.dual_parameters())
+        self.critic_optimizer = self.critic_optimizer_fn(self.loss.qvalue_network.parameters())
+        self.replay.initialize(seeding.derive(seed, 1))
+        # Samples under ExplorationType.RANDOM (training), the mean otherwise (tests). It
+        # stands in DDPG's "exploration" place: the loop sets its (unused) step counter and
+        # saves its generator with the agent.
+        self.policy = self.test_policy = self.exploration = models.GaussianPolicy(
+            self.loss.actor_network, seeding.derive(seed, 2))
+
+    def _step(self, optimizer, loss_and_metrics):
+        if optimizer is not self.actor_optimizer:
+            return super()._step(optimizer, loss_and_metrics)
+        # The actor's step: one backward pass on policy, KL and dual terms, then both optimizers.
+        self.dual_optimizer.zero_grad(set_to_none=True)
+        metrics = super()._step(optimizer, loss_and_metrics)
+        self.dual_optimizer.step()
+        return metrics
+
+    def stateful(self):
+        return {**super().stateful(), "dual_optimizer": self.dual_optimizer}

@@ -1,0 +1,33 @@
+"""PPO: A2C with the clipped-ratio actor loss, trained for many iterations per segment."""
+
+from tonic_trl import losses
+from tonic_trl.agents.a2c import A2C, _stack, default_model  # noqa: F401 (PPO uses A2C's model)
+
+
+class PPO(A2C):
+    """Proximal Policy Optimization, https://arxiv.org/abs/1707.06347.
+
+    What differs from A2C: the actor loss is ClippedRatioLoss (ratio clip 0.2), and each of
+    the segment's 80 iterations takes an actor step then a critic step. The approximate KL
+    is checked after each actor step; once it is above 0.015 the actor stops (that step is
+    kept) and the critic goes on to 80.
+    """
+
+    actor_keys = A2C.actor_keys + ("value_target",)
+
+    def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
+                 actor_optimizer=None, critic_optimizer=None):
+        super().__init__(model=model, replay=replay, actor_loss=actor_loss or losses.ClippedRatioLoss,
+                         critic_loss=critic_loss, actor_optimizer=actor_optimizer,
+                         critic_optimizer=critic_optimizer)
+
+    def _update_actor_critic(self):
+        actor, critic = [], []
+        train_actor = True
+        for batch in self.replay.get(*self.actor_keys):
+            if train_actor:
+                actor.append(self._step(self.actor_loss, self.actor_optimizer, batch, self._train_actor))
+                train_actor = not actor[-1].get("stop")  # the one host read per iteration
+            critic.append(self._step(self.critic_loss, self.critic_optimizer, batch))
+        return {**_stack("actor", actor), "actor/iterations": len(actor),
+                **_stack("critic", critic), "critic/iterations": len(critic)}

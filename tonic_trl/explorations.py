@@ -1,0 +1,112 @@
+"""Exploration modules (Tonic §1.8): what the collector runs around an agent's policy.
+
+Each one is a TensorDict module built with its hyperparameters and bound later by the
+agent with `initialize(policy, action_size, seed)`. While its step counter is at most
+`start_steps` it writes uniform actions in [-1, 1] without running the policy; after
+that it runs the policy (which writes "action") and changes its action. Noise and
+warm-up come from the module's own generator, saved in its state_dict with the counter.
+
+The counter is Tonic's: env steps summed over workers before the current step. The
+module advances it by the batch size at each call (one call per env step), and the agent
+resets it to the trainer's count at every update, so the switch from uniform to policy
+actions falls on the exact env step (only the collector's single probe call at start-up
+counts as one extra step until the first update).
+
+Under a deterministic exploration type (tests) every module returns the policy's action.
+`start_steps=None` means no warm-up at all (MPO).
+"""
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+
+class NoActionNoise(TensorDictModuleBase):
+    """Uniform actions until `start_steps`, then the policy's actions clipped to [-1, 1]
+    (for SAC: a sample of its stochastic policy)."""
+
+    in_keys = ["observation"]
+    out_keys = ["action"]
+
+    def __init__(self, start_steps=20000):
+        super().__init__()
+        self.start_steps = start_steps
+        self.steps = 0
+        self.generator = None
+
+    def initialize(self, policy, action_size, seed=None):
+        object.__setattr__(self, "policy", policy)  # by reference: its weights are the agent's
+        self.action_size = action_size
+        self.in_keys = list(dict.fromkeys([*self.in_keys, *policy.in_keys]))
+        self.generator = torch.Generator()
+        self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
+        self.steps = 0
+        return self
+
+    @torch.no_grad()
+    def forward(self, tensordict):
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return self.policy(tensordict)
+        steps, self.steps = self.steps, self.steps + tensordict.numel()
+        if self.start_steps is not None and steps <= self.start_steps:
+            shape = (*tensordict.batch_size, self.action_size)
+            tensordict.set("action", torch.rand(shape, generator=self.generator) * 2 - 1)
+            return tensordict
+        tensordict = self.policy(tensordict)
+        tensordict.set("action", self.noisy(tensordict.get("action"), tensordict).clamp(-1, 1))
+        return tensordict
+
+    def noisy(self, actions, tensordict):
+        return actions
+
+    def get_extra_state(self):
+        return {"steps": self.steps, "generator": self.generator.get_state()}
+
+    def set_extra_state(self, state):
+        self.steps = state["steps"]
+        self.generator.set_state(state["generator"])
+
+
+class NormalActionNoise(NoActionNoise):
+    """clip(policy + scale * N(0, 1), -1, 1)."""
+
+    def __init__(self, scale=0.1, start_steps=20000):
+        super().__init__(start_steps)
+        self.scale = scale
+
+    def noisy(self, actions, tensordict):
+        return actions + self.scale * torch.randn(actions.shape, generator=self.generator)
+
+
+class OrnsteinUhlenbeckActionNoise(NoActionNoise):
+    """clip(policy + noise, -1, 1) with noise <- noise - theta * noise * dt +
+    scale * sqrt(dt) * clip(N(0, 1), -clip, clip), restarted at 0 for each worker whose
+    episode starts (step_count == 0)."""
+
+    in_keys = ["observation", "step_count"]
+
+    def __init__(self, scale=0.1, clip=2, theta=0.15, dt=0.01, start_steps=20000):
+        super().__init__(start_steps)
+        self.scale, self.clip, self.theta, self.dt = scale, clip, theta, dt
+        self.noise = None
+
+    def initialize(self, policy, action_size, seed=None):
+        self.noise = None
+        return super().initialize(policy, action_size, seed)
+
+    def noisy(self, actions, tensordict):
+        if self.noise is None or self.noise.shape != actions.shape:
+            self.noise = torch.zeros_like(actions)
+        step_count = tensordict.get("step_count", None)
+        if step_count is not None:
+            self.noise = torch.where(step_count == 0, 0.0, self.noise)
+        draws = torch.randn(actions.shape, generator=self.generator).clamp(-self.clip, self.clip)
+        self.noise = self.noise - self.theta * self.noise * self.dt + self.scale * self.dt ** 0.5 * draws
+        return actions + self.noise
+
+    def get_extra_state(self):
+        return {**super().get_extra_state(), "noise": self.noise}
+
+    def set_extra_state(self, state):
+        super().set_extra_state(state)
+        self.noise = state["noise"]

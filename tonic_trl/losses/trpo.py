@@ -1,0 +1,139 @@
+"""TRPO: the surrogate loss and KL constraint (`TRPOLoss`), and the natural-gradient step
+with conjugate gradient and backtracking (`ConjugateGradient`), as in Tonic's
+TrustRegionPolicyGradient updater. TorchRL has no TRPO loss.
+
+The KL reduction over action dims is a choice (`kl_reduction`):
+- "mean" (the default) averages the per-dim KL over the batch *and* the action dims,
+  as Tonic's torch code does (v0.3, the version we reproduce);
+- "sum" sums it over the action dims before the batch mean, as Tonic's TensorFlow code
+  (a multivariate diagonal normal) and so the published benchmark did.
+For action_dim = D the "mean" trust region is about D times looser; for D = 1 both agree.
+"""
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from tensordict.utils import NestedKey
+
+from tonic_trl.losses.policy_gradient import StochasticPolicyGradientLoss
+
+
+class TRPOLoss(StochasticPolicyGradientLoss):
+    """loss_objective = -mean(exp(log pi - log pi_old) * A) - entropy_coeff * entropy, and
+    `kl(tensordict)`: KL(pi || pi_old), pi_old rebuilt from the "loc" and "scale" the
+    policy wrote while acting."""
+
+    @dataclass
+    class _AcceptedKeys(StochasticPolicyGradientLoss._AcceptedKeys):
+        loc: NestedKey = "loc"
+        scale: NestedKey = "scale"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network, entropy_coeff=0.0, kl_reduction="mean"):
+        super().__init__(actor_network, entropy_coeff)
+        if kl_reduction not in ("mean", "sum"):
+            raise ValueError(f"kl_reduction must be 'mean' or 'sum', not {kl_reduction!r}")
+        self.kl_reduction = kl_reduction
+
+    def forward(self, tensordict):
+        log_prob, old_log_prob, distribution = self._log_probs(tensordict)
+        loss = -(torch.exp(log_prob - old_log_prob) * self._advantage(tensordict)).mean()
+        if self.entropy_coeff != 0:
+            loss = loss - self.entropy_coeff * distribution.entropy().mean()
+        return TensorDict(loss_objective=loss)
+
+    def kl(self, tensordict):
+        keys = self.tensor_keys
+        loc, scale = self.actor_network(tensordict.get(keys.observation))
+        new = torch.distributions.Normal(loc, scale, validate_args=False)
+        old = torch.distributions.Normal(tensordict.get(keys.loc), tensordict.get(keys.scale),
+                                         validate_args=False)
+        kl = torch.distributions.kl_divergence(new, old)
+        return kl.mean() if self.kl_reduction == "mean" else kl.sum(-1).mean()
+
+
+def _flat(tensors):
+    return torch.cat([tensor.reshape(-1) for tensor in tensors])
+
+
+class ConjugateGradient:
+    """Tonic's natural-gradient step on `parameters` (the actor's):
+    1. g = d loss / d theta; with g = 0 there is no step (loss, kl and steps reported as 0);
+    2. x ~ (H + damping I)^-1 g by `conjugate_gradient_steps` of conjugate gradient, H the
+       Hessian of the KL at theta_0 (Fisher-vector products by double back-prop);
+    3. alpha = sqrt(2 * constraint_threshold / (x^T (H + damping I) x + 1e-8));
+    4. candidates theta_0 - alpha * backtrack_coefficient^i * x, i = 0..backtrack_steps-1:
+       the first with KL <= constraint_threshold and loss <= the starting loss is kept
+       (backtrack_steps = i + 1); if none is, theta_0 is restored (backtrack_steps + 1).
+
+    Tonic rebuilt the KL graph for each Fisher-vector product; at the fixed theta_0 every
+    product uses the same graph, so it is built once and reused (same numbers, fewer
+    forward passes). Stateless apart from its parameters.
+    """
+
+    def __init__(self, parameters, conjugate_gradient_steps=10, damping_coefficient=0.1,
+                 constraint_threshold=0.01, backtrack_steps=10, backtrack_coefficient=0.8):
+        self.parameters = [parameter for parameter in parameters if parameter.requires_grad]
+        self.conjugate_gradient_steps = conjugate_gradient_steps
+        self.damping_coefficient = damping_coefficient
+        self.constraint_threshold = constraint_threshold
+        self.backtrack_steps, self.backtrack_coefficient = backtrack_steps, backtrack_coefficient
+
+    def step(self, loss_module, tensordict):
+        """One TRPO step of `loss_module` (a TRPOLoss) on `tensordict`; returns its metrics
+        "loss", "kl" (at the kept parameters) and "backtrack_steps"."""
+        parameters = self.parameters
+        loss = loss_module(tensordict).get("loss_objective")
+        gradient = _flat(torch.autograd.grad(loss, parameters))
+        if not bool(gradient.square().sum() > 0):
+            zero = torch.zeros(())
+            return TensorDict(loss=zero, kl=zero, backtrack_steps=zero)
+        kl_gradient = _flat(torch.autograd.grad(loss_module.kl(tensordict), parameters, create_graph=True))
+
+        def fisher_product(vector):
+            product = _flat(torch.autograd.grad(kl_gradient @ vector, parameters, retain_graph=True))
+            return product + self.damping_coefficient * vector
+
+        direction = self._solve(fisher_product, gradient)
+        step_size = torch.sqrt(2 * self.constraint_threshold / (direction @ fisher_product(direction) + 1e-8))
+        start, start_loss = _flat(parameters).detach().clone(), loss.detach()
+        with torch.no_grad():
+            for index in range(self.backtrack_steps):
+                self._assign(start - step_size * self.backtrack_coefficient ** index * direction)
+                kl, loss = loss_module.kl(tensordict), loss_module(tensordict).get("loss_objective")
+                if bool(kl <= self.constraint_threshold) and bool(loss <= start_loss):
+                    steps = index + 1
+                    break
+            else:
+                self._assign(start)
+                kl, loss = loss_module.kl(tensordict), loss_module(tensordict).get("loss_objective")
+                steps = self.backtrack_steps + 1
+        return TensorDict(loss=loss, kl=kl, backtrack_steps=torch.tensor(float(steps)))
+
+    def _solve(self, product, b):
+        """Conjugate gradient for product(x) = b, starting from x = 0."""
+        x, r = torch.zeros_like(b), b.clone()
+        p, r_dot = r.clone(), r @ r
+        for _ in range(self.conjugate_gradient_steps):
+            z = product(p)
+            alpha = r_dot / (p @ z + 1e-8)
+            x += alpha * p
+            r -= alpha * z
+            r_dot, r_dot_old = r @ r, r_dot
+            p = r + (r_dot / r_dot_old) * p
+        return x
+
+    def _assign(self, vector):
+        offset = 0
+        for parameter in self.parameters:
+            size = parameter.numel()
+            parameter.copy_(vector[offset:offset + size].view_as(parameter))
+            offset += size
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
