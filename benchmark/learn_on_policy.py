@@ -63,8 +63,8 @@ def report(root, agents, seeds, output):
              "```", "nice -n 10 python benchmark/learn_on_policy.py run --root /tmp/on_policy_runs",
              "python benchmark/learn_on_policy.py report --root /tmp/on_policy_runs "
              "--output benchmark/results/learning_on_policy.md", "```", "",
-             "Each run is `" + " ".join(command("AGENT", "SEED")[1:]).replace(sys.executable, "python")
-             + "`.", ""]
+             "Each run is `OMP_NUM_THREADS=1 python -m tonic_trl.train --agent \"tonic_trl.agents.AGENT()\" "
+             f"--environment \"{ENVIRONMENT}\" --trainer \"{TRAINER}\" --seed SEED` in ROOT.", ""]
     summary = ["## Summary", "",
                "| agent | first epoch with the seed mean >= 950 | best seed mean | final seed mean | "
                "seeds that reached 950 | minutes per run |", "|---|---|---|---|---|---|"]

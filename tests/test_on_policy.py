@@ -14,9 +14,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import tonic_trl
-from tonic_trl import checkpoint, losses, models
+from tonic_trl import checkpoint, losses
 from tonic_trl.agents import A2C, PPO, TRPO
-from tonic_trl.agents.a2c import default_model
 from tonic_trl.envs import Gym, distribute
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.replays import Segment
@@ -345,11 +344,11 @@ def test_normalizer_statistics_frozen_between_updates_and_saved_with_counts(tmp_
 
 
 def test_ppo_kl_early_stop_after_the_step():
-    agent = initialized(PPO(replay=Segment(size=64), actor_optimizer=lambda p: torch.optim.Adam(p, lr=0.02)))
+    agent = initialized(PPO(replay=Segment(size=64), actor_optimizer=lambda p: torch.optim.Adam(p, lr=1e-4)))
     metrics = agent.update(collected_batch(agent), 128)
     iterations = metrics["actor/iterations"]
     kl, stop = metrics["actor/kl"], metrics["actor/stop"]
-    assert 1 < iterations < 80 and kl.shape == stop.shape == (iterations,)
+    assert 5 <= iterations < 80 and kl.shape == stop.shape == (iterations,)  # 8 on this batch
     assert kl[-1] > 0.015 and torch.all(kl[:-1] <= 0.015)
     assert torch.equal(stop, (kl > 0.015).float()) and stop[-1] == 1
     assert metrics["critic/iterations"] == 80  # the critic went on

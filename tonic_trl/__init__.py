@@ -8,7 +8,8 @@ def __getattr__(name):
     if name == "Trainer":
         from tonic_trl.trainer import Trainer
         return Trainer
-    if name in ("agents", "envs", "checkpoint", "seeding", "logger", "trainer"):
+    if name in ("agents", "envs", "checkpoint", "seeding", "logger", "trainer", "replays", "losses",
+                "models", "normalizers", "explorations"):
         import importlib
         return importlib.import_module(f"tonic_trl.{name}")
     raise AttributeError(f"module 'tonic_trl' has no attribute {name!r}")
