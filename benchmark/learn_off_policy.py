@@ -96,7 +96,8 @@ def report(root):
             rows = read_log(os.path.join(root, path))
             columns.append(f"{agent} s{seed}")
             for row in rows:
-                table.setdefault(int(float(row["train/steps"])), {})[columns[-1]] = float(row["test/episode_score/mean"])
+                score = float(row["test/episode_score/mean"])
+                table.setdefault(int(float(row["train/steps"])), {})[columns[-1]] = score
         print("\n| steps | " + " | ".join(columns) + " |")
         print("|---" * (len(columns) + 1) + "|")
         for steps in sorted(table):

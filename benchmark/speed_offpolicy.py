@@ -7,8 +7,10 @@ batch 256, one critic update per env step and one actor + target update every se
 one (TD3 delay 2, tau 0.005, target noise 0.2 clipped to 0.5, exploration noise 0.1),
 uniform random actions for the first 5,000 steps, a replay of 1e6. Speed = env steps per
 second over the steady-state window 5,500 -> 7,000 env steps (acting, storing, sampling
-and updates included). Each system runs in a fresh process, systems are interleaved
-(A B C A B C ...) and the medians over rounds are reported with their ratios.
+and updates included), of wall-clock time and of the process's own CPU time (robust to
+other jobs on a shared machine; with one thread the two agree on an idle one). Each system
+runs in a fresh process, systems are interleaved (A B C A B C ...) and the medians over
+rounds are reported with their ratios.
 
 - tonic_trl: `TD3(replay=Buffer(batch_size=256, batch_iterations=50, steps_between_batches=50,
   steps_before_batches=5000), exploration=NormalActionNoise(start_steps=5000))` in
@@ -54,15 +56,21 @@ def tonic_trl_system(batch_size=BATCH):
     def clock(trainer, **_):
         for mark in (START, END):
             if trainer.steps >= mark and mark not in times:
-                times[mark] = (trainer.steps, time.perf_counter())
+                times[mark] = (trainer.steps, time.perf_counter(), time.process_time())
 
     trainer.register_hook("after_update", clock)
     with tempfile.TemporaryDirectory() as path:
         trainer.initialize(agent, env, None, None, path)
         trainer.run()
     env.close()
-    (steps0, time0), (steps1, time1) = times[START], times[END]
-    return (steps1 - steps0) / (time1 - time0)
+    return rates(times[START], times[END])
+
+
+def rates(start, end):
+    """Env steps per second of wall-clock time and of this process's CPU time (the second
+    is robust to other jobs sharing the machine, with one thread)."""
+    steps = end[0] - start[0]
+    return {"wall": steps / (end[1] - start[1]), "cpu": steps / (end[2] - start[2])}
 
 
 def sb3_system():
@@ -78,7 +86,7 @@ def sb3_system():
         def _on_step(self):
             for mark in (START, END):
                 if self.num_timesteps >= mark and mark not in self.times:
-                    self.times[mark] = (self.num_timesteps, time.perf_counter())
+                    self.times[mark] = (self.num_timesteps, time.perf_counter(), time.process_time())
             return True
 
     env = gymnasium.make("HalfCheetah-v5")
@@ -89,8 +97,7 @@ def sb3_system():
                 policy_kwargs=dict(net_arch=[256, 256]), seed=0, device="cpu", verbose=0)
     clock = Clock()
     model.learn(total_timesteps=END, callback=clock)
-    (steps0, time0), (steps1, time1) = clock.times[START], clock.times[END]
-    return (steps1 - steps0) / (time1 - time0)
+    return rates(clock.times[START], clock.times[END])
 
 
 def hand_system():
@@ -123,7 +130,7 @@ def hand_system():
     times = {}
     for step in range(END + 1):
         if step in (START, END):
-            times[step] = time.perf_counter()
+            times[step] = (step, time.perf_counter(), time.process_time())
         if step < WARMUP:
             action = env.action_space.sample()
         else:
@@ -162,7 +169,7 @@ def hand_system():
                 for network, target in ((actor, target_actor), (qf1, qf1_target), (qf2, qf2_target)):
                     for parameter, target_parameter in zip(network.parameters(), target.parameters()):
                         target_parameter.data.copy_(TAU * parameter.data + (1 - TAU) * target_parameter.data)
-    return (END - START) / (times[END] - times[START])
+    return rates(times[START], times[END])
 
 
 SYSTEMS = {"tonic_trl": tonic_trl_system, "sb3": sb3_system, "hand": hand_system,
@@ -170,11 +177,11 @@ SYSTEMS = {"tonic_trl": tonic_trl_system, "sb3": sb3_system, "hand": hand_system
 
 
 def measure(system, threads):
-    """One system in a fresh process with `threads` threads; returns steps/s."""
+    """One system in a fresh process with `threads` threads; returns its rates."""
     environment = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     output = subprocess.run([sys.executable, __file__, "--child", system, "--threads", str(threads)],
                             env=environment, capture_output=True, text=True, check=True).stdout
-    return json.loads(output.strip().splitlines()[-1])["steps_per_second"]
+    return json.loads(output.strip().splitlines()[-1])
 
 
 def main():
@@ -187,22 +194,28 @@ def main():
     if args.child:
         import torch
         torch.set_num_threads(args.threads)
-        print(json.dumps({"steps_per_second": SYSTEMS[args.child]()}))
+        print(json.dumps(SYSTEMS[args.child]()))
         return
     systems = args.systems.split(",")
     results = {system: [] for system in systems}
     for round_ in range(args.rounds):
         for system in systems:
             results[system].append(measure(system, args.threads))
-            print(f"round {round_ + 1} {system}: {results[system][-1]:.1f} steps/s", flush=True)
-    medians = {system: statistics.median(values) for system, values in results.items()}
-    print(f"\nthreads {args.threads}, {args.rounds} rounds, window {START}->{END} env steps")
-    print("| system | steps/s (median) | rounds | vs sb3 | vs hand |")
-    print("|---|---|---|---|---|")
+            print(f"round {round_ + 1} {system}: {results[system][-1]['wall']:.1f} steps/s wall-clock, "
+                  f"{results[system][-1]['cpu']:.1f} per CPU second", flush=True)
+    print(f"\nthreads {args.threads}, {args.rounds} rounds, window {START}->{END} env steps, medians")
+    print("| system | steps/s (wall) | vs sb3 | vs hand | steps per CPU s | vs sb3 | vs hand | rounds (wall / CPU) |")
+    print("|---|---|---|---|---|---|---|---|")
+    medians = {kind: {system: statistics.median(value[kind] for value in values) for system, values in results.items()}
+               for kind in ("wall", "cpu")}
     for system in systems:
-        ratios = [f"{medians[system] / medians[other]:.2f}" if other in medians else "" for other in ("sb3", "hand")]
-        rounds = ", ".join(f"{value:.1f}" for value in results[system])
-        print(f"| {system} | {medians[system]:.1f} | {rounds} | {ratios[0]} | {ratios[1]} |")
+        cells = []
+        for kind in ("wall", "cpu"):
+            cells.append(f"{medians[kind][system]:.1f}")
+            cells += [f"{medians[kind][system] / medians[kind][other]:.2f}" if other in results else ""
+                      for other in ("sb3", "hand")]
+        rounds = ", ".join(f"{value['wall']:.0f}/{value['cpu']:.0f}" for value in results[system])
+        print(f"| {system} | " + " | ".join(cells) + f" | {rounds} |")
 
 
 if __name__ == "__main__":

@@ -216,12 +216,13 @@ def main():
             results[system].append(json.loads(output.strip().splitlines()[-1])["steps_per_second"])
             print(f"round {round_} {system}: {results[system][-1]:.1f} steps/s", flush=True)
     medians = {system: statistics.median(values) for system, values in results.items()}
-    lines = [f"| system | steps/s, {args.threads} threads (median of {args.rounds}) | rounds | "
-             + " | ".join(f"vs {other}" for other in ("sb3", "hand", "hand-fused") if other in medians) + " |",
-             "|---|---|---|" + "---|" * sum(other in medians for other in ("sb3", "hand", "hand-fused"))]
+    others = [other for other in ("sb3", "hand", "hand-fused") if other in medians]
+    lines = [f"| system | steps/s, {args.threads} thread(s): median of {args.rounds} rounds | rounds | "
+             + " | ".join(f"vs {other}: ratio of medians (median of per-round ratios)" for other in others) + " |",
+             "|---|---|---|" + "---|" * len(others)]
     for system, median in medians.items():
-        ratios = " | ".join(f"{median / medians[other]:.2f}" for other in ("sb3", "hand", "hand-fused")
-                            if other in medians)
+        paired = {other: statistics.median(a / b for a, b in zip(results[system], results[other])) for other in others}
+        ratios = " | ".join(f"{median / medians[other]:.2f} ({paired[other]:.2f})" for other in others)
         lines.append(f"| {system} | {median:.1f} | {', '.join(f'{v:.1f}' for v in results[system])} | {ratios} |")
     print("\n".join(lines))
     if args.output:

@@ -309,7 +309,8 @@ def test_ddpg_and_td3_critic_targets_by_hand():
             parameter.add_(0.1)  # online and target critics now differ
     target_critic = copy.deepcopy(critic)
     next_actions = actor(data["next", "observation"])
-    targets = data["next", "reward"] + data["next", "discount"] * target_critic(data["next", "observation"], next_actions)
+    next_values = target_critic(data["next", "observation"], next_actions)
+    targets = data["next", "reward"] + data["next", "discount"] * next_values
     online = loss.qvalue_network(data["observation"], data["action"])[0]
     value, metrics = loss.critic_loss(data)
     assert torch.allclose(value, (online - targets).square().mean())

@@ -300,6 +300,20 @@ def test_mpo_actor_loss_matches_the_reference():
     assert all(parameter.grad is None for parameter in loss.qvalue_network.parameters())
 
 
+def test_mpo_without_per_dim_constraining_sums_the_kl_over_dims():
+    loss, policy, target_policy, _ = mpo_problem(per_dim_constraining=False)
+    assert loss.log_alpha_mean.shape == (1,)
+    batch = tiny_batch(5)
+    loss._noise = fixed_noise(torch.randn(SAMPLES, BATCH, ACTION))
+    _, metrics = loss.actor_loss(batch)
+    with torch.no_grad():
+        loc, scale = policy(batch["observation"])
+        target_loc, target_scale = target_policy(batch["observation"])
+        kl = kl_divergence(Normal(target_loc, target_scale), Normal(loc, target_scale)).sum(-1).mean()
+        alpha = torch.nn.functional.softplus(loss.log_alpha_mean) + 1e-8
+    torch.testing.assert_close(metrics["kl_mean_loss"], (alpha * kl).sum())
+
+
 def test_mpo_penalty_weights_favour_actions_inside_the_bounds():
     actions = torch.tensor([[[0.5]], [[1.5]], [[3.0]]])  # [N=3, B=1, A=1]
     costs = -torch.linalg.vector_norm(actions - actions.clamp(-1, 1), dim=-1)

@@ -6,15 +6,16 @@ import functools
 from tonic_trl import losses, models, normalizers, replays
 from tonic_trl.agents import ddpg
 
-# Tonic's support, "for the control suite with 0.99 discount" (returns <= 100).
-critic_head = functools.partial(models.DistributionalValueHead, vmin=-150.0, vmax=150.0, num_atoms=51)
-
 
 def default_model(observation_size, action_size):
     normalizer = normalizers.MeanStd(shape=observation_size)
     return dict(actor=ddpg.actor(observation_size, action_size, normalizer),
                 critics=[ddpg.critic(observation_size, action_size, normalizer, critic_head)],
                 normalizer=normalizer)
+
+
+# Tonic's support, "for the control suite with 0.99 discount" (returns <= 100).
+critic_head = functools.partial(models.DistributionalValueHead, vmin=-150.0, vmax=150.0, num_atoms=51)
 
 
 def default_loss(actor, critics):
@@ -26,6 +27,7 @@ class D4PG(ddpg.DDPG):
 
     def __init__(self, model=None, replay=None, exploration=None, loss=None, actor_optimizer=None,
                  critic_optimizer=None, delay_steps=1):
-        super().__init__(model=model or default_model, replay=replays.Buffer(return_steps=5) if replay is None else replay,
+        replay = replays.Buffer(return_steps=5) if replay is None else replay  # 5-step returns
+        super().__init__(model=model or default_model, replay=replay,
                          exploration=exploration, loss=loss or default_loss, actor_optimizer=actor_optimizer,
                          critic_optimizer=critic_optimizer, delay_steps=delay_steps)

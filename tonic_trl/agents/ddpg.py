@@ -8,6 +8,12 @@ from tonic_trl import explorations, losses, models, normalizers, replays, seedin
 from tonic_trl.agents.agent import Agent
 
 
+def default_model(observation_size, action_size):
+    normalizer = normalizers.MeanStd(shape=observation_size)
+    return dict(actor=actor(observation_size, action_size, normalizer),
+                critics=[critic(observation_size, action_size, normalizer)], normalizer=normalizer)
+
+
 def actor(observation_size, action_size, normalizer):
     return models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, (256, 256), nn.ReLU),
                           models.DeterministicPolicyHead(256, action_size))
@@ -16,12 +22,6 @@ def actor(observation_size, action_size, normalizer):
 def critic(observation_size, action_size, normalizer, head=models.ValueHead):
     return models.Network(models.ObservationActionEncoder(normalizer),
                           models.MLP(observation_size + action_size, (256, 256), nn.ReLU), head(256))
-
-
-def default_model(observation_size, action_size):
-    normalizer = normalizers.MeanStd(shape=observation_size)
-    return dict(actor=actor(observation_size, action_size, normalizer),
-                critics=[critic(observation_size, action_size, normalizer)], normalizer=normalizer)
 
 
 class DeterministicPolicy(TensorDictModuleBase):
