@@ -262,6 +262,7 @@ BAD_INPUTS = {
 def test_bad_input_gives_exit_2_and_one_line(tmp_path, capsys, monkeypatch, case):
     extra, message = BAD_INPUTS[case]
     if case == "unreachable ray":
+        pytest.importorskip("ray", reason="the ray extra is not installed")
         extra = [f"127.0.0.1:{free_port()}" if word == "PORT" else word for word in extra]
     if case == "ray not installed":
         monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError

@@ -4,7 +4,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from tonic_trl import explorations, losses, models, normalizers, replays, seeding
+from tonic_trl import explorations, losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
 
 
@@ -41,7 +41,7 @@ class DeterministicPolicy(TensorDictModuleBase):
 
 
 def adam(parameters):
-    return torch.optim.Adam(parameters, lr=1e-3, fused=True)  # Tonic's Adam; fused: same maths, faster
+    return optimizers.Adam(parameters, lr=1e-3)  # Tonic's Adam, as a lean fused step
 
 
 class DDPG(Agent):
