@@ -1,30 +1,37 @@
-"""TD3 speed on HalfCheetah-v5: tonic_trl next to Stable-Baselines3 and a hand-written loop.
+"""Off-policy speed on HalfCheetah-v5 (TD3 or SAC): tonic_trl next to Stable-Baselines3 and
+hand-written pure-torch loops, in one script run.
 
-    python benchmark/speed_offpolicy.py [--rounds 3] [--threads 1] [--systems tonic_trl,sb3,hand,tonic_default]
+    nice -n 5 python benchmark/speed_offpolicy.py --algorithm td3 --rounds 3 --threads 1
+    nice -n 5 python benchmark/speed_offpolicy.py --algorithm sac --rounds 3 --threads 1
 
-Matched workload (every system): actor and twin critics MLP(256, 256) ReLU, Adam 1e-3,
-batch 256, one critic update per env step and one actor + target update every second
-one (TD3 delay 2, tau 0.005, target noise 0.2 clipped to 0.5, exploration noise 0.1),
-uniform random actions for the first 5,000 steps, a replay of 1e6. Speed = env steps per
-second over the steady-state window 5,500 -> 7,000 env steps (acting, storing, sampling
-and updates included), of wall-clock time and of the process's own CPU time (robust to
-other jobs on a shared machine; with one thread the two agree on an idle one). Each system
-runs in a fresh process, systems are interleaved (A B C A B C ...) and the medians over
-rounds are reported with their ratios.
+Matched workload (every system): actor and twin critics MLP(256, 256) ReLU, batch 256, one
+critic update per env step, uniform random actions for the first 5,000 steps, a replay of
+1e6, tau 0.005, gamma 0.99.
+- td3: Adam 1e-3, an actor + target update every second critic update (delay 2), target
+  noise 0.2 clipped to 0.5, exploration noise 0.1.
+- sac: Adam 3e-4, alpha fixed at 0.2, an actor and a target update with every critic one,
+  actions sampled from the squashed Gaussian.
+Speed = env steps per second over the steady-state window 5,500 -> 7,000 env steps (acting,
+storing, sampling and updates included), of wall-clock time and of the process's own CPU
+time (robust to other jobs on a shared machine; with one thread the two agree on an idle
+one). Each system runs in a fresh process, systems are interleaved (A B C A B C ...) and the
+medians over rounds are reported with their ratios.
 
-- tonic_trl: `TD3(replay=Buffer(batch_size=256, batch_iterations=50, steps_between_batches=50,
-  steps_before_batches=5000), exploration=NormalActionNoise(start_steps=5000))` in
-  `tonic_trl.Trainer` on `envs.Gym("HalfCheetah-v5")`: the same updates per env step,
-  done in bursts (50 steps collected with fixed weights, then 50 updates), as Tonic does.
-- sb3: `stable_baselines3.TD3` with train_freq=1, gradient_steps=1, policy_delay=2,
-  net_arch [256, 256] (one update after every env step).
-- hand: a CleanRL-style pure-torch loop (two critic modules, one Adam over both, default
-  Adam, polyak by parameter loop, raw gymnasium env, updates after every env step).
-- tonic_default: tonic_trl's TD3 with Tonic's own schedule (batch 100, 50 updates every 50
-  steps), the same warm-up; not the same FLOPs, reported for reference.
+Systems:
+- tonic_trl: `agents.TD3` / `agents.SAC` in `tonic_trl.Trainer` on `envs.Gym("HalfCheetah-v5")`,
+  with `Buffer(batch_size=256, steps_before_batches=5000)`: the same updates per env step,
+  done in Tonic's bursts (50 steps collected with fixed weights, then 50 updates).
+- sb3: Stable-Baselines3 with train_freq 1, gradient_steps 1, net_arch [256, 256].
+- hand: a CleanRL-style loop (two critic modules, one default Adam over both, Polyak by
+  parameter loop, raw gymnasium, preallocated tensor replay, an update after every step).
+- hand-fused (sac): the same with the critics as one batched module (one baddbmm per
+  layer), Adam(fused=True) and a foreach-lerp Polyak update.
+- tonic_default (td3): tonic_trl's TD3 with Tonic's own batch of 100; not the same FLOPs,
+  reported for reference.
 """
 
 import argparse
+import copy
 import json
 import os
 import statistics
@@ -33,189 +40,288 @@ import sys
 import tempfile
 import time
 
+import torch
+from torch import nn
+
 WARMUP, START, END = 5000, 5500, 7000
-BATCH, SIZE, LR, TAU, GAMMA = 256, int(1e6), 1e-3, 0.005, 0.99
+BATCH, SIZE, TAU, GAMMA, ALPHA = 256, int(1e6), 0.005, 0.99, 0.2
+LEARNING_RATE = {"td3": 1e-3, "sac": 3e-4}
 
 
-def tonic_trl_system(batch_size=BATCH):
-    import torch
-    from tonic_trl import Trainer, explorations, replays, seeding
-    from tonic_trl.agents import TD3
+class Clock:
+    """(env steps, wall-clock, CPU time) at the window's marks."""
+
+    def __init__(self):
+        self.marks = {}
+
+    def __call__(self, steps):
+        for mark in (START, END):
+            if steps >= mark and mark not in self.marks:
+                self.marks[mark] = (steps, time.perf_counter(), time.process_time())
+
+    def rates(self):
+        (start_steps, start_wall, start_cpu), (end_steps, end_wall, end_cpu) = self.marks[START], self.marks[END]
+        steps = end_steps - start_steps
+        return {"wall": steps / (end_wall - start_wall), "cpu": steps / (end_cpu - start_cpu)}
+
+
+def tonic_trl_system(algorithm, batch_size=BATCH):
+    from tonic_trl import Trainer, agents, explorations, replays, seeding
     from tonic_trl.envs import Gym
 
     env = Gym("HalfCheetah-v5")
     env.set_seed(0)
-    agent = TD3(replay=replays.Buffer(size=SIZE, batch_size=batch_size, batch_iterations=50, steps_between_batches=50,
-                                      steps_before_batches=WARMUP, checkpoint=False),
-                exploration=explorations.NormalActionNoise(start_steps=WARMUP))
+    replay = replays.Buffer(size=SIZE, batch_size=batch_size, steps_before_batches=WARMUP, checkpoint=False)
+    if algorithm == "td3":
+        agent = agents.TD3(replay=replay, exploration=explorations.NormalActionNoise(start_steps=WARMUP))
+    else:
+        agent = agents.SAC(replay=replay, exploration=explorations.NoActionNoise(start_steps=WARMUP))
     torch.manual_seed(0)
     agent.initialize(env.observation_spec, env.action_spec, seed=seeding.agent_seed(0))
     trainer = Trainer(steps=END, epoch_steps=int(1e9), save_steps=int(1e9), test_episodes=0, show_progress=False)
-    times = {}
-
-    def clock(trainer, **_):
-        for mark in (START, END):
-            if trainer.steps >= mark and mark not in times:
-                times[mark] = (trainer.steps, time.perf_counter(), time.process_time())
-
-    trainer.register_hook("after_update", clock)
+    clock = Clock()
+    trainer.register_hook("after_update", lambda trainer, **_: clock(trainer.steps))
     with tempfile.TemporaryDirectory() as path:
         trainer.initialize(agent, env, None, None, path)
         trainer.run()
     env.close()
-    return rates(times[START], times[END])
+    return clock.rates()
 
 
-def rates(start, end):
-    """Env steps per second of wall-clock time and of this process's CPU time (the second
-    is robust to other jobs sharing the machine, with one thread)."""
-    steps = end[0] - start[0]
-    return {"wall": steps / (end[1] - start[1]), "cpu": steps / (end[2] - start[2])}
-
-
-def sb3_system():
+def sb3_system(algorithm):
     import gymnasium
     import numpy as np
-    from stable_baselines3 import TD3
+    import stable_baselines3
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
-    class Clock(BaseCallback):
-        times = {}
+    clock = Clock()
 
+    class Callback(BaseCallback):
         def _on_step(self):
-            for mark in (START, END):
-                if self.num_timesteps >= mark and mark not in self.times:
-                    self.times[mark] = (self.num_timesteps, time.perf_counter(), time.process_time())
+            clock(self.num_timesteps)
             return True
 
     env = gymnasium.make("HalfCheetah-v5")
-    size = env.action_space.shape[0]
-    model = TD3("MlpPolicy", env, learning_rate=LR, buffer_size=SIZE, learning_starts=WARMUP, batch_size=BATCH,
-                tau=TAU, gamma=GAMMA, train_freq=1, gradient_steps=1, policy_delay=2, target_policy_noise=0.2,
-                target_noise_clip=0.5, action_noise=NormalActionNoise(np.zeros(size), 0.1 * np.ones(size)),
-                policy_kwargs=dict(net_arch=[256, 256]), seed=0, device="cpu", verbose=0)
-    clock = Clock()
-    model.learn(total_timesteps=END, callback=clock)
-    return rates(clock.times[START], clock.times[END])
+    common = dict(learning_rate=LEARNING_RATE[algorithm], buffer_size=SIZE, learning_starts=WARMUP, batch_size=BATCH,
+                  tau=TAU, gamma=GAMMA, train_freq=1, gradient_steps=1, policy_kwargs=dict(net_arch=[256, 256]),
+                  seed=0, device="cpu", verbose=0)
+    if algorithm == "td3":
+        size = env.action_space.shape[0]
+        model = stable_baselines3.TD3("MlpPolicy", env, policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
+                                      action_noise=NormalActionNoise(np.zeros(size), 0.1 * np.ones(size)), **common)
+    else:
+        model = stable_baselines3.SAC("MlpPolicy", env, ent_coef=ALPHA, **common)
+    model.learn(total_timesteps=END, callback=Callback())
+    return clock.rates()
 
 
-def hand_system():
-    """CleanRL's td3_continuous_action.py update, on preallocated tensors."""
-    import copy
+# ---------------------------------------------------------------------------
+# Hand-written pure torch
 
+
+def mlp(in_size, out_size):
+    return nn.Sequential(nn.Linear(in_size, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, out_size))
+
+
+class TwoCritics(nn.Module):
+    def __init__(self, in_size):
+        super().__init__()
+        self.q1, self.q2 = mlp(in_size, 1), mlp(in_size, 1)
+
+    def forward(self, observations, actions):
+        x = torch.cat([observations, actions], -1)
+        return torch.stack([self.q1(x)[..., 0], self.q2(x)[..., 0]])  # [2, B]
+
+
+class FusedCritics(nn.Module):
+    """Two critics MLP(256, 256) as one batched module: weights [2, in, out], one baddbmm per layer."""
+
+    def __init__(self, in_size):
+        super().__init__()
+        members = [mlp(in_size, 1), mlp(in_size, 1)]  # each with PyTorch's default init
+        self.weights = nn.ParameterList([nn.Parameter(torch.stack([m[i].weight.detach().t() for m in members]))
+                                         for i in (0, 2, 4)])
+        self.biases = nn.ParameterList([nn.Parameter(torch.stack([m[i].bias.detach()[None] for m in members]))
+                                        for i in (0, 2, 4)])
+
+    def forward(self, observations, actions):
+        x = torch.cat([observations, actions], -1).expand(2, -1, -1)
+        for index, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(bias, x, weight)
+            if index < 2:
+                x = torch.relu(x)
+        return x[..., 0]  # [2, B]
+
+
+def polyak(online, target, fused):
+    with torch.no_grad():
+        if fused:
+            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), TAU)
+        else:
+            for parameter, target_parameter in zip(online.parameters(), target.parameters()):
+                target_parameter.data.copy_(TAU * parameter.data + (1 - TAU) * target_parameter.data)
+
+
+def td3_learner(observation_size, action_size, fused=False):
+    """(act(observation) -> action, update(step, batch)) of CleanRL's td3_continuous_action.py."""
+    assert not fused, "the TD3 loop is CleanRL's only"
+    actor = nn.Sequential(mlp(observation_size, action_size), nn.Tanh())
+    critics = TwoCritics(observation_size + action_size)
+    target_actor, target_critics = copy.deepcopy(actor), copy.deepcopy(critics)
+    critic_optimizer = torch.optim.Adam(critics.parameters(), lr=LEARNING_RATE["td3"])
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=LEARNING_RATE["td3"])
+
+    def act(observation):
+        action = actor(observation)
+        return (action + 0.1 * torch.randn_like(action)).clamp(-1, 1)
+
+    def update(step, observations, actions, rewards, next_observations, terminals):
+        with torch.no_grad():
+            noise = (torch.randn_like(actions) * 0.2).clamp(-0.5, 0.5)
+            next_actions = (target_actor(next_observations) + noise).clamp(-1, 1)
+            y = rewards + (1 - terminals) * GAMMA * target_critics(next_observations, next_actions).min(0).values
+        critic_loss = ((critics(observations, actions) - y) ** 2).mean(-1).sum()
+        critic_optimizer.zero_grad()
+        critic_loss.backward()
+        critic_optimizer.step()
+        if step % 2 == 0:
+            actor_loss = -critics.q1(torch.cat([observations, actor(observations)], -1)).mean()  # critic 1 only
+            actor_optimizer.zero_grad()
+            actor_loss.backward()
+            actor_optimizer.step()
+            polyak(actor, target_actor, fused)
+            polyak(critics, target_critics, fused)
+
+    return act, update
+
+
+def sac_learner(observation_size, action_size, fused=False):
+    """(act, update) of a CleanRL-style SAC with a fixed alpha and Tonic's squashed Gaussian."""
+    actor = mlp(observation_size, 2 * action_size)
+    critics = (FusedCritics if fused else TwoCritics)(observation_size + action_size)
+    target = copy.deepcopy(critics).requires_grad_(False)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=LEARNING_RATE["sac"], fused=fused or None)
+    critic_optimizer = torch.optim.Adam(critics.parameters(), lr=LEARNING_RATE["sac"], fused=fused or None)
+
+    def sample(observations):
+        loc, scale = actor(observations).chunk(2, -1)
+        scale = nn.functional.softplus(scale).clamp(1e-4, 1)
+        noise = torch.randn_like(loc)
+        action = torch.tanh(loc + scale * noise)
+        log_prob = (-0.5 * noise ** 2 - scale.log() - 0.9189385 - torch.log(1 - action ** 2 + 1e-6)).sum(-1)
+        return action, log_prob
+
+    def update(step, observations, actions, rewards, next_observations, terminals):
+        with torch.no_grad():
+            next_actions, next_log_prob = sample(next_observations)
+            next_values = target(next_observations, next_actions).min(0).values - ALPHA * next_log_prob
+            y = rewards + GAMMA * (1 - terminals) * next_values
+        critic_loss = ((critics(observations, actions) - y) ** 2).mean(-1).sum()
+        critic_optimizer.zero_grad()
+        critic_loss.backward()
+        critic_optimizer.step()
+        new_actions, log_prob = sample(observations)
+        actor_loss = (ALPHA * log_prob - critics(observations, new_actions).min(0).values).mean()
+        actor_optimizer.zero_grad()
+        actor_loss.backward()
+        actor_optimizer.step()
+        polyak(critics, target, fused)
+
+    return (lambda observation: sample(observation)[0]), update
+
+
+def hand_system(algorithm, fused=False):
+    """The learner's updates after every env step, on a raw gymnasium env and a preallocated replay."""
     import gymnasium
     import numpy as np
-    import torch
-    from torch import nn
-    from torch.nn import functional
 
     torch.manual_seed(0)
     env = gymnasium.make("HalfCheetah-v5")
     observation_size, action_size = env.observation_space.shape[0], env.action_space.shape[0]
-
-    def mlp(inputs, outputs):
-        return nn.Sequential(nn.Linear(inputs, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, outputs))
-
-    actor = nn.Sequential(mlp(observation_size, action_size), nn.Tanh())
-    qf1, qf2 = mlp(observation_size + action_size, 1), mlp(observation_size + action_size, 1)
-    target_actor, qf1_target, qf2_target = copy.deepcopy(actor), copy.deepcopy(qf1), copy.deepcopy(qf2)
-    q_optimizer = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=LR)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=LR)
-    observations = torch.zeros(SIZE, observation_size)
-    next_observations = torch.zeros(SIZE, observation_size)
-    actions = torch.zeros(SIZE, action_size)
-    rewards, terminations = torch.zeros(SIZE, 1), torch.zeros(SIZE, 1)
+    act, update = (td3_learner if algorithm == "td3" else sac_learner)(observation_size, action_size, fused)
+    observations, next_observations = torch.zeros(SIZE, observation_size), torch.zeros(SIZE, observation_size)
+    actions, rewards, terminals = torch.zeros(SIZE, action_size), torch.zeros(SIZE), torch.zeros(SIZE)
     observation, _ = env.reset(seed=0)
-    times = {}
-    for step in range(END + 1):
-        if step in (START, END):
-            times[step] = (step, time.perf_counter(), time.process_time())
+    clock = Clock()
+    for step in range(END):
         if step < WARMUP:
-            action = env.action_space.sample()
+            action = np.random.uniform(-1, 1, action_size).astype(np.float32)
         else:
             with torch.no_grad():
-                action = actor(torch.as_tensor(observation, dtype=torch.float32))
-                action = (action + 0.1 * torch.randn_like(action)).clamp(-1, 1).numpy()
+                action = act(torch.as_tensor(observation, dtype=torch.float32)).numpy()
         next_observation, reward, terminated, truncated, _ = env.step(action)
-        index = step % SIZE
-        observations[index] = torch.as_tensor(observation)
-        next_observations[index] = torch.as_tensor(next_observation)  # the true final one at a timeout
-        actions[index] = torch.as_tensor(action)
-        rewards[index], terminations[index] = float(reward), float(terminated)
-        observation = next_observation
-        if terminated or truncated:
-            observation, _ = env.reset()
-        if step >= WARMUP:
-            sample = torch.randint(min(step + 1, SIZE), (BATCH,))
-            o, a, r, o2, d = (observations[sample], actions[sample], rewards[sample], next_observations[sample],
-                              terminations[sample])
-            with torch.no_grad():
-                noise = (torch.randn_like(a) * 0.2).clamp(-0.5, 0.5)
-                next_actions = (target_actor(o2) + noise).clamp(-1, 1)
-                next_inputs = torch.cat([o2, next_actions], 1)
-                next_q = torch.min(qf1_target(next_inputs), qf2_target(next_inputs))
-                targets = r + (1 - d) * GAMMA * next_q
-            inputs = torch.cat([o, a], 1)
-            q_loss = functional.mse_loss(qf1(inputs), targets) + functional.mse_loss(qf2(inputs), targets)
-            q_optimizer.zero_grad()
-            q_loss.backward()
-            q_optimizer.step()
-            if step % 2 == 0:
-                actor_loss = -qf1(torch.cat([o, actor(o)], 1)).mean()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                actor_optimizer.step()
-                for network, target in ((actor, target_actor), (qf1, qf1_target), (qf2, qf2_target)):
-                    for parameter, target_parameter in zip(network.parameters(), target.parameters()):
-                        target_parameter.data.copy_(TAU * parameter.data + (1 - TAU) * target_parameter.data)
-    return rates(times[START], times[END])
+        observations[step], actions[step] = torch.as_tensor(observation), torch.as_tensor(action)
+        next_observations[step] = torch.as_tensor(next_observation)  # the true final one at a timeout
+        rewards[step], terminals[step] = float(reward), float(terminated)
+        observation = env.reset()[0] if terminated or truncated else next_observation
+        if step + 1 > WARMUP:
+            index = torch.randint(step + 1, (BATCH,))
+            update(step, observations[index], actions[index], rewards[index], next_observations[index],
+                   terminals[index])
+        clock(step + 1)
+    return clock.rates()
 
 
-SYSTEMS = {"tonic_trl": tonic_trl_system, "sb3": sb3_system, "hand": hand_system,
-           "tonic_default": lambda: tonic_trl_system(batch_size=100)}
+SYSTEMS = {
+    "td3": {"tonic_trl": lambda: tonic_trl_system("td3"), "sb3": lambda: sb3_system("td3"),
+            "hand": lambda: hand_system("td3"), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
+    "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
+            "hand": lambda: hand_system("sac"), "hand-fused": lambda: hand_system("sac", fused=True)},
+}
 
 
-def measure(system, threads):
+def measure(algorithm, system, threads):
     """One system in a fresh process with `threads` threads; returns its rates."""
     environment = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    output = subprocess.run([sys.executable, __file__, "--child", system, "--threads", str(threads)],
-                            env=environment, capture_output=True, text=True, check=True).stdout
-    return json.loads(output.strip().splitlines()[-1])
+    output = subprocess.run([sys.executable, __file__, "--algorithm", algorithm, "--child", system,
+                             "--threads", str(threads)], env=environment, capture_output=True, text=True, check=True)
+    return json.loads(output.stdout.strip().splitlines()[-1])
+
+
+def table(results, threads, rounds):
+    medians = {kind: {system: statistics.median(value[kind] for value in values) for system, values in results.items()}
+               for kind in ("wall", "cpu")}
+    others = [other for other in ("sb3", "hand", "hand-fused") if other in results]
+    header = "| system | " + " | ".join(f"{kind} | " + " | ".join(f"vs {other}" for other in others)
+                                         for kind in ("steps/s (wall)", "steps per CPU s")) + " | rounds (wall / CPU) |"
+    lines = [f"threads {threads}, {rounds} rounds, window {START}->{END} env steps, medians", "", header,
+             "|---" * (2 + 2 * (1 + len(others))) + "|"]
+    for system in results:
+        cells = []
+        for kind in ("wall", "cpu"):
+            cells.append(f"{medians[kind][system]:.1f}")
+            cells += [f"{medians[kind][system] / medians[kind][other]:.2f}" for other in others]
+        rounds_cell = ", ".join(f"{value['wall']:.0f}/{value['cpu']:.0f}" for value in results[system])
+        lines.append(f"| {system} | " + " | ".join(cells) + f" | {rounds_cell} |")
+    return "\n".join(lines)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algorithm", choices=SYSTEMS, default="td3")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--systems", default="tonic_trl,sb3,hand,tonic_default")
-    parser.add_argument("--child")
+    parser.add_argument("--systems", help="comma-separated, default: all of the algorithm's")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        import torch
         torch.set_num_threads(args.threads)
-        print(json.dumps(SYSTEMS[args.child]()))
+        print(json.dumps(SYSTEMS[args.algorithm][args.child]()))
         return
-    systems = args.systems.split(",")
+    systems = args.systems.split(",") if args.systems else list(SYSTEMS[args.algorithm])
+    unknown = [system for system in systems if system not in SYSTEMS[args.algorithm]]
+    if unknown:
+        parser.error(f"unknown {args.algorithm} system(s) {', '.join(unknown)}; "
+                     f"choose from {', '.join(SYSTEMS[args.algorithm])}")
     results = {system: [] for system in systems}
     for round_ in range(args.rounds):
         for system in systems:
-            results[system].append(measure(system, args.threads))
+            results[system].append(measure(args.algorithm, system, args.threads))
             print(f"round {round_ + 1} {system}: {results[system][-1]['wall']:.1f} steps/s wall-clock, "
                   f"{results[system][-1]['cpu']:.1f} per CPU second", flush=True)
-    print(f"\nthreads {args.threads}, {args.rounds} rounds, window {START}->{END} env steps, medians")
-    print("| system | steps/s (wall) | vs sb3 | vs hand | steps per CPU s | vs sb3 | vs hand | rounds (wall / CPU) |")
-    print("|---|---|---|---|---|---|---|---|")
-    medians = {kind: {system: statistics.median(value[kind] for value in values) for system, values in results.items()}
-               for kind in ("wall", "cpu")}
-    for system in systems:
-        cells = []
-        for kind in ("wall", "cpu"):
-            cells.append(f"{medians[kind][system]:.1f}")
-            cells += [f"{medians[kind][system] / medians[kind][other]:.2f}" if other in results else ""
-                      for other in ("sb3", "hand")]
-        rounds = ", ".join(f"{value['wall']:.0f}/{value['cpu']:.0f}" for value in results[system])
-        print(f"| {system} | " + " | ".join(cells) + f" | {rounds} |")
+    print()
+    print(table(results, args.threads, args.rounds))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,12 @@
 """Optimizers for the update loops, where a step's bookkeeping shows in the timings."""
 
 import torch
-from torch.optim.adam import adam
+from torch.optim.adam import adam as functional_adam
+
+
+def adam(lr):
+    """The agents' default optimizer factory: parameters -> Adam(parameters, lr)."""
+    return lambda parameters: Adam(parameters, lr=lr)
 
 
 class Adam(torch.optim.Adam):
@@ -35,7 +40,7 @@ class Adam(torch.optim.Adam):
             self._state_lists = tuple([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq", "step"))
         exp_avgs, exp_avg_sqs, steps = self._state_lists
         beta1, beta2 = group["betas"]
-        adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, amsgrad=False, has_complex=False,
-             beta1=beta1, beta2=beta2, lr=group["lr"], weight_decay=group["weight_decay"], eps=group["eps"],
-             maximize=group["maximize"], decoupled_weight_decay=group["decoupled_weight_decay"])
+        functional_adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, amsgrad=False, has_complex=False,
+                        beta1=beta1, beta2=beta2, lr=group["lr"], weight_decay=group["weight_decay"], eps=group["eps"],
+                        maximize=group["maximize"], decoupled_weight_decay=group["decoupled_weight_decay"])
         return None

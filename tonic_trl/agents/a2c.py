@@ -4,7 +4,7 @@ import torch
 from torch import nn
 from torchrl.envs.utils import ExplorationType
 
-from tonic_trl import losses, models, normalizers, replays, seeding
+from tonic_trl import losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
 
 
@@ -48,8 +48,8 @@ class A2C(Agent):
         self.replay = replay or replays.Segment()
         self.actor_loss = actor_loss or losses.StochasticPolicyGradientLoss
         self.critic_loss = critic_loss or losses.VRegressionLoss
-        self.actor_optimizer = actor_optimizer or (lambda params: torch.optim.Adam(params, lr=3e-4, fused=True))
-        self.critic_optimizer = critic_optimizer or (lambda params: torch.optim.Adam(params, lr=1e-3, fused=True))
+        self.actor_optimizer = actor_optimizer or optimizers.adam(3e-4)
+        self.critic_optimizer = critic_optimizer or optimizers.adam(1e-3)
 
     @property
     def steps_between_updates(self):

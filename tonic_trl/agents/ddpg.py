@@ -40,10 +40,6 @@ class DeterministicPolicy(TensorDictModuleBase):
         return tensordict
 
 
-def adam(parameters):
-    return optimizers.Adam(parameters, lr=1e-3)  # Tonic's Adam, as a lean fused step
-
-
 class DDPG(Agent):
     """Deterministic actor, Q critic, target networks; Gaussian exploration noise.
 
@@ -58,7 +54,8 @@ class DDPG(Agent):
         self.replay = replay if replay is not None else replays.Buffer()
         self.exploration = exploration if exploration is not None else explorations.NormalActionNoise()
         self.loss_fn = loss or losses.DDPGLoss
-        self.actor_optimizer_fn, self.critic_optimizer_fn = actor_optimizer or adam, critic_optimizer or adam
+        self.actor_optimizer_fn = actor_optimizer or optimizers.adam(1e-3)  # Tonic's Adam
+        self.critic_optimizer_fn = critic_optimizer or optimizers.adam(1e-3)
         self.delay_steps = delay_steps
 
     def initialize(self, observation_spec, action_spec, seed=None):

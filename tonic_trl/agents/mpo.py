@@ -4,7 +4,7 @@ actor improved by MPO's E- and M-steps, and an ExpectedSARSA critic."""
 
 import torch
 
-from tonic_trl import losses, models, normalizers, replays, seeding
+from tonic_trl import losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents import ddpg
 
 
@@ -14,10 +14,6 @@ def default_model(observation_size, action_size):
     actor = models.Network(models.ObservationEncoder(normalizer), torso,
                            models.GaussianPolicyHead(256, action_size))  # loc tanh, scale in [1e-4, 1]
     return dict(actor=actor, critics=[ddpg.critic(observation_size, action_size, normalizer)], normalizer=normalizer)
-
-
-def adam(learning_rate):
-    return lambda parameters: torch.optim.Adam(parameters, lr=learning_rate, fused=True)
 
 
 class MPO(ddpg.DDPG):
@@ -36,9 +32,9 @@ class MPO(ddpg.DDPG):
                  critic_optimizer=None):
         super().__init__(model=model or default_model,
                          replay=replays.Buffer(return_steps=5) if replay is None else replay,
-                         loss=loss or losses.MPOLoss, actor_optimizer=actor_optimizer or adam(3e-4),
-                         critic_optimizer=critic_optimizer or adam(3e-4))
-        self.dual_optimizer_fn = dual_optimizer or adam(1e-2)
+                         loss=loss or losses.MPOLoss, actor_optimizer=actor_optimizer or optimizers.adam(3e-4),
+                         critic_optimizer=critic_optimizer or optimizers.adam(3e-4))
+        self.dual_optimizer_fn = dual_optimizer or optimizers.adam(1e-2)
         self.exploration = None  # set by initialize: the policy's own sampler
 
     def initialize(self, observation_spec, action_spec, seed=None):

@@ -6,7 +6,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from tonic_trl import explorations, losses, models, normalizers, seeding
+from tonic_trl import explorations, losses, models, normalizers, optimizers, seeding
 from tonic_trl.agents import ddpg
 
 
@@ -58,13 +58,11 @@ class SAC(ddpg.DDPG):
 
     def __init__(self, model=None, replay=None, exploration=None, loss=None, actor_optimizer=None,
                  critic_optimizer=None, lr=3e-4, alpha=0.2):
-        def adam(parameters):
-            return torch.optim.Adam(parameters, lr=lr, fused=True)
-
         super().__init__(model=model or default_model, replay=replay,
                          exploration=exploration if exploration is not None else explorations.NoActionNoise(),
                          loss=loss or (lambda actor, critics: losses.SACLoss(actor, critics, alpha=alpha)),
-                         actor_optimizer=actor_optimizer or adam, critic_optimizer=critic_optimizer or adam)
+                         actor_optimizer=actor_optimizer or optimizers.adam(lr),
+                         critic_optimizer=critic_optimizer or optimizers.adam(lr))
 
     def initialize(self, observation_spec, action_spec, seed=None):
         super().initialize(observation_spec, action_spec, seed)
