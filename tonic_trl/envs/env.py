@@ -20,6 +20,15 @@ _NOT_CARRIED = ("next", "action", "reward")
 _ENV_ENTRIES = ("observation", "step_count", "done", "terminated", "truncated")
 
 
+def _set_next(tensordict, next_tensordict):
+    """tensordict["next"] = next_tensordict; on a plain unlocked TensorDict without the
+    checks of `set` (a tenth of its cost), the batch size being the env's by construction."""
+    if type(tensordict) is TensorDict and not tensordict.is_locked:
+        tensordict._set_str("next", next_tensordict, validated=True, inplace=False)
+    else:
+        tensordict.set("next", next_tensordict)
+
+
 class TonicEnv(EnvBase):
     """A batch of W workers (batch size [W]), or one env with batch size [] if `batched=False`.
 
@@ -102,12 +111,12 @@ class TonicEnv(EnvBase):
     def step(self, tensordict):
         if tensordict.get("_step", None) is not None:  # partial steps: TorchRL's general path
             return super().step(tensordict)
-        tensordict.set("next", self._step(tensordict))
+        _set_next(tensordict, self._step(tensordict))
         return tensordict
 
     def _step_and_maybe_reset(self, tensordict):
         entries, (observations, lengths), reset = self._next(tensordict, auto_reset=True)
-        tensordict.set("next", TensorDict._new_unsafe(entries, batch_size=self._shape))
+        _set_next(tensordict, TensorDict._new_unsafe(entries, batch_size=self._shape))
         # What step_mdp + maybe_reset would give, built in one go: the root's other entries
         # (policy outputs, collector ids) carry over, the env's are replaced. Without a reset
         # the next step starts where this one ended (shared tensors, as step_mdp does).

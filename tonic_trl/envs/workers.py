@@ -77,11 +77,17 @@ class Workers:
         truncations, dones and episode lengths, each [W, 1]; with `auto_reset`, also the
         observations to act on next (resets applied) and their lengths."""
         actions = self.env_actions(np.asarray(actions, np.float32).reshape(len(self.envs), -1))
-        outputs = [env.step(action) for env, action in zip(self.envs, actions)]
-        observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
-        rewards = np.array([[output[1]] for output in outputs], np.float32)
-        terminated = np.array([[output[2]] for output in outputs], bool)
-        truncated = np.array([[output[3]] for output in outputs], bool)
+        if len(self.envs) == 1:  # the common case, without the per-worker lists
+            observation, reward, terminated, truncated, _ = self.envs[0].step(actions[0])
+            observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
+            rewards = np.array([[reward]], np.float32)
+            terminated, truncated = np.array([[terminated]], bool), np.array([[truncated]], bool)
+        else:
+            outputs = [env.step(action) for env, action in zip(self.envs, actions)]
+            observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
+            rewards = np.array([[output[1]] for output in outputs], np.float32)
+            terminated = np.array([[output[2]] for output in outputs], bool)
+            truncated = np.array([[output[3]] for output in outputs], bool)
         self.lengths = lengths = self.lengths + 1
         timeouts = lengths >= self.max_episode_steps
         if self.terminal_timeouts:
