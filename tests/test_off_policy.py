@@ -5,7 +5,6 @@ lower-mean target), TD3's delay, smoke runs through `tonic_trl.train.main`, same
 logs, exact resume, and TD4Loss on plain TorchRL modules without the Trainer."""
 
 import copy
-import csv
 import os
 
 import numpy as np
@@ -23,8 +22,9 @@ from tonic_trl.losses import D4PGLoss, DDPGLoss, TD3Loss, TD4Loss, categorical_p
 from tonic_trl.replays import Buffer
 from tonic_trl.train import main
 
+from helpers import assert_same, read_log, without_time
+
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
-TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 
 
 @pytest.fixture(autouse=True)
@@ -483,15 +483,6 @@ def trainer(steps, save_steps=None, epoch_steps=500):
             "test_episodes=1, show_progress=False)")
 
 
-def read_log(path):
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def without_time(rows):
-    return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
-
-
 @pytest.fixture
 def in_tmp_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -527,21 +518,6 @@ def test_same_seed_same_log(in_tmp_path):
     assert main([*arguments, "--name", "other", "--seed", "1"]) == 0
     other = read_log(os.path.join("Pendulum-v1", "other", "1"))
     assert other[-1]["critic/loss"] != first[-1]["critic/loss"]
-
-
-def assert_same(a, b, where="state"):
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
-        for key in a:
-            assert_same(a[key], b[key], f"{where}.{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{index}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), f"{where}: tensors differ"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 def test_exact_resume_td3_with_its_replay(in_tmp_path):

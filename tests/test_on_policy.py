@@ -3,7 +3,6 @@ Tonic's recursion, the observation normalizer in use, the PPO KL early stop, the
 step, and end-to-end runs (smoke, determinism, exact resume) through `tonic_trl.train`.
 """
 
-import csv
 import os
 
 import numpy as np
@@ -21,9 +20,10 @@ from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.replays import Segment
 from tonic_trl.train import main
 
+from helpers import assert_same, read_log, without_time
+
 DISCOUNT, TRACE_DECAY = 0.99, 0.97
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
-TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 
 
 @pytest.fixture(autouse=True)
@@ -105,30 +105,6 @@ def collected_batch(agent, workers=2, steps=64, observation_size=3, seed=0):
 def initialized(agent, observation_size=3, action_size=2, workers=2, seed=0):
     agent.initialize(*specs(observation_size, action_size, workers), seed=seed)
     return agent
-
-
-def read_log(path):
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def without_time(rows):
-    return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
-
-
-def assert_same(a, b, where="state"):
-    if isinstance(a, dict):
-        assert set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
-        for key in a:
-            assert_same(a[key], b[key], f"{where}.{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{index}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), f"{where}: tensors differ"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 def run_argv(agent, steps=2000, save_steps=1000, seed=0, name=None, size=500, **flags):

@@ -5,7 +5,6 @@ end-to-end runs (smoke, determinism, exact resume with alpha and the duals) thro
 """
 
 import copy
-import csv
 import math
 import os
 
@@ -23,8 +22,9 @@ from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.losses.mpo import weights_and_temperature_loss
 from tonic_trl.train import main
 
+from helpers import assert_same, read_log, without_time
+
 OBSERVATION, ACTION, BATCH, SAMPLES = 3, 2, 5, 4
-TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 
 
 @pytest.fixture(autouse=True)
@@ -92,27 +92,6 @@ def squashed(loc, scale, noise):
 def specs(observation_size=OBSERVATION, action_size=ACTION):
     return (Composite(observation=Unbounded((1, observation_size)), shape=(1,)),
             Bounded(-1.0, 1.0, (1, action_size)))
-
-
-def read_log(path):
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        return [{key: value for key, value in row.items() if key not in TIME_COLUMNS}
-                for row in csv.DictReader(file)]
-
-
-def assert_same(a, b, where="state"):
-    if isinstance(a, dict):
-        assert set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
-        for key in a:
-            assert_same(a[key], b[key], f"{where}.{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{index}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), f"{where}: tensors differ"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 # ---------------------------------------------------------------------------
@@ -421,12 +400,12 @@ def test_smoke_same_seed_same_log_and_exact_resume(agent, duals):
     trainer = "tonic_trl.Trainer(steps=600, epoch_steps=300, save_steps=300, test_episodes=1, show_progress=False)"
     assert main(["--path", part, "--trainer", trainer]) == 0
 
-    full = read_log(os.path.join("Pendulum-v1", "full", "0"))
+    full = without_time(read_log(os.path.join("Pendulum-v1", "full", "0")))
     assert [float(row["train/steps"]) for row in full] == [300, 600]
     assert all(math.isfinite(float(value)) for row in full for value in row.values() if value)
     assert ("actor/alpha" if "SAC" in agent else "actor/temperature") in full[-1]
-    assert read_log(os.path.join("Pendulum-v1", "again", "0")) == full
-    assert read_log(part) == full
+    assert without_time(read_log(os.path.join("Pendulum-v1", "again", "0"))) == full
+    assert without_time(read_log(part)) == full
     final = [checkpoint.load(checkpoint.path_for(os.path.join("Pendulum-v1", name, "0"), 600))["agent"]
              for name in ("full", "part")]
     assert_same(final[0], final[1], "agent")

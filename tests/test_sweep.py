@@ -6,7 +6,6 @@ Runs are tiny (400 steps of Pendulum / MountainCar with a random agent); each is
 `python -m tonic_trl.train` process, as in a real sweep.
 """
 
-import csv
 import glob
 import os
 import select
@@ -23,6 +22,7 @@ import yaml
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)  # benchmark/ is not installed: it lives in the repository
 from benchmark import sweep  # noqa: E402
+from helpers import read_log, without_time  # noqa: E402
 
 TRAINER = ("tonic_trl.Trainer(steps=400, epoch_steps=200, save_steps=200, test_episodes=1, "
            "show_progress=False)")
@@ -30,7 +30,6 @@ PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1', max_episode_steps=100)"
 CAR = "tonic_trl.envs.Gym('MountainCarContinuous-v0', max_episode_steps=100)"
 RUNS = [os.path.join(env, "NormalRandom", seed) for env in ("Pendulum-v1", "MountainCarContinuous-v0")
         for seed in "01"]
-TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 
 
 def arguments(root, *extra, envs=(PENDULUM, CAR), seeds="0-1"):
@@ -43,15 +42,6 @@ def run(capsys, argv):
     code = sweep.main(argv)
     out, err = capsys.readouterr()
     return code, out, err
-
-
-def read_log(path):
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def without_time(rows):
-    return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
 
 
 def assert_complete(path):

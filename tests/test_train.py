@@ -6,7 +6,6 @@ Runs are tiny (a few thousand Pendulum steps) and go in-process through
 Run folders are relative to the CWD, which every test moves to its own tmp_path.
 """
 
-import csv
 import glob
 import os
 import shutil
@@ -14,7 +13,6 @@ import subprocess
 import sys
 
 import gymnasium
-import numpy as np
 import pytest
 import tensordict
 import torch
@@ -27,11 +25,12 @@ from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.train import main, train
 from tonic_trl.trainer import Trainer, TrainingError
 
+from helpers import TIME_COLUMNS, assert_same, read_log, read_log_with_header, without_time
+
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
 CARTPOLE = "tonic_trl.envs.ControlSuite('cartpole-balance')"
 NORMAL = "tonic_trl.agents.NormalRandom()"
 OU = "tonic_trl.agents.OrnsteinUhlenbeck()"
-TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 STATS = ("mean", "std", "min", "max", "size")
 
 
@@ -69,19 +68,8 @@ def run_ok(capsys, arguments):
     return out
 
 
-def read_log(path):
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        reader = csv.reader(file)
-        header = next(reader)
-        return header, [dict(zip(header, row)) for row in reader]
-
-
 def column(rows, key):
     return [float(row[key]) for row in rows]
-
-
-def without_time(rows):
-    return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
 
 
 def checkpoint_names(path):
@@ -92,24 +80,6 @@ def checkpoint_names(path):
 def read_config(path):
     with open(os.path.join(path, "config.yaml")) as file:
         return yaml.safe_load(file)
-
-
-def assert_same(a, b, where="state"):
-    """Recursive exact equality of checkpoint contents (tensors, arrays, lists, dicts)."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and set(a) == set(b), f"{where}: keys {set(a) ^ set(b)}"
-        for key in a:
-            assert_same(a[key], b[key], f"{where}.{key}")
-    elif isinstance(a, (list, tuple)):
-        assert isinstance(b, (list, tuple)) and len(a) == len(b), f"{where}: lengths differ"
-        for index, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{index}]")
-    elif isinstance(a, torch.Tensor):
-        assert isinstance(b, torch.Tensor) and torch.equal(a, b), f"{where}: tensors differ"
-    elif isinstance(a, np.ndarray):
-        assert np.array_equal(a, b), f"{where}: arrays differ"
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 def assert_one_line_error(code, err, *parts):
@@ -191,10 +161,16 @@ def test_pendulum_end_to_end(capsys):
     assert resolved["versions"]["gymnasium"] == str(gymnasium.__version__)
     assert resolved["versions"]["tonic_trl"] == tonic_trl.__version__
     assert resolved["versions"]["python"].count(".") == 2
+    package = os.path.dirname(tonic_trl.__file__)
+    head = subprocess.run(["git", "-C", package, "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:  # a source checkout (as in CI): the run names its commit
+        assert resolved["versions"]["tonic_trl_commit"].split("+")[0] == head.stdout.strip()
+    else:
+        assert "tonic_trl_commit" not in resolved["versions"]
     command = resolved["command"]
     assert "-m tonic_trl.train" in command and NORMAL in command and PENDULUM in command
 
-    header, rows = read_log(path)
+    header, rows = read_log_with_header(path)
     assert header == sorted(header)
     assert set(header) == expected_columns()
     assert len(rows) == 2
@@ -232,7 +208,7 @@ def test_control_suite_end_to_end(capsys):
     run_ok(capsys, argv(agent=agent, env=CARTPOLE))
     path = os.path.join("cartpole-balance", "UniformRandom", "0")
     assert read_config(path)["resolved"]["environment_name"] == "cartpole-balance"
-    header, rows = read_log(path)
+    header, rows = read_log_with_header(path)
     assert set(header) == expected_columns()
     assert column(rows, "train/steps") == [1000, 2000]
     assert column(rows, "train/epochs") == [1, 2]
@@ -252,7 +228,7 @@ def test_sequential_workers(capsys):
     config = read_config(path)
     assert config["resolved"]["name"] == "NormalRandom-1x2"
     assert config["sequential"] == 2 and config["resolved"]["sequential"] == 2
-    _, rows = read_log(path)
+    rows = read_log(path)
     assert column(rows, "train/steps") == [1000, 2000]
     assert column(rows, "train/worker_steps") == [500, 1000]
     assert column(rows, "train/action/size") == [500, 500]  # steps per epoch / workers
@@ -298,15 +274,15 @@ def test_same_seed_same_log_and_seed_sweep(capsys, tmp_path, monkeypatch):
     (tmp_path / "again").mkdir()
     monkeypatch.chdir(tmp_path / "again")
     run_ok(capsys, argv(seed=0))
-    header, again = read_log(first_path)
-    _, first = read_log(os.path.join(tmp_path, first_path))
+    header, again = read_log_with_header(first_path)
+    first = read_log(os.path.join(tmp_path, first_path))
     assert without_time(again) == without_time(first)  # exact strings, time columns excluded
     assert set(header) - TIME_COLUMNS and TIME_COLUMNS <= set(header)
 
-    _, other = read_log(os.path.join(tmp_path, "Pendulum-v1", "NormalRandom", "1"))
+    other = read_log(os.path.join(tmp_path, "Pendulum-v1", "NormalRandom", "1"))
     for key in ("train/episode_score/mean", "test/episode_score/mean", "train/action/mean"):
         assert column(other, key) != column(first, key), key
-    _, third = read_log(os.path.join(tmp_path, "Pendulum-v1", "NormalRandom", "2"))
+    third = read_log(os.path.join(tmp_path, "Pendulum-v1", "NormalRandom", "2"))
     assert column(third, "test/episode_score/mean") != column(other, "test/episode_score/mean")
 
 
@@ -334,13 +310,13 @@ def test_exact_resume(capsys, agent, checkpoint_flag):
     run_ok(capsys, argv(agent=agent, trainer_=short, name="part"))
     full_path, part_path = (os.path.join("Pendulum-v1", run_name, "0") for run_name in ("full", "part"))
     assert checkpoint_names(part_path) == ["step_1500.pt"]
-    assert len(read_log(part_path)[1]) == 1
+    assert len(read_log(part_path)) == 1
 
     out = run_ok(capsys, ["--path", part_path, "--trainer", long]
                  + ([] if checkpoint_flag is None else ["--checkpoint", checkpoint_flag]))
     assert "Resuming" in out
-    full_header, full_rows = read_log(full_path)
-    part_header, part_rows = read_log(part_path)
+    full_header, full_rows = read_log_with_header(full_path)
+    part_header, part_rows = read_log_with_header(part_path)
     assert part_header == full_header  # one header: log.csv was appended to
     assert len(full_rows) == 3
     assert without_time(part_rows) == without_time(full_rows)
@@ -366,8 +342,8 @@ def test_resume_from_an_older_checkpoint(capsys):
     run_ok(capsys, argv(agent=OU, trainer_=trainer(steps=2000), name="part"))
     part_path = os.path.join("Pendulum-v1", "part", "0")
     run_ok(capsys, ["--path", part_path, "--trainer", long, "--checkpoint", "1000"])
-    _, full_rows = read_log(os.path.join("Pendulum-v1", "full", "0"))
-    _, part_rows = read_log(part_path)
+    full_rows = read_log(os.path.join("Pendulum-v1", "full", "0"))
+    part_rows = read_log(part_path)
     # The row past the checkpoint (2000) is dropped, then written again by the resume.
     assert column(part_rows, "train/steps") == [1000, 2000, 3000]
     assert without_time(part_rows) == without_time(full_rows)
@@ -378,9 +354,9 @@ def test_resume_with_checkpoint_none_starts_a_new_run_in_a_new_folder(capsys, ru
     """--checkpoint none loads no weights: with a name of its own it trains from scratch."""
     run_ok(capsys, ["--path", run_copy, "--checkpoint", "none", "--name", "fresh"])
     path = os.path.join("Pendulum-v1", "fresh", "0")
-    _, rows = read_log(path)
+    rows = read_log(path)
     assert column(rows, "train/steps") == [1000, 2000]
-    _, original = read_log(run_copy)
+    original = read_log(run_copy)
     assert without_time(rows) == without_time(original)  # same config, same seed
 
 
@@ -400,7 +376,7 @@ def test_wandb_offline(capsys, tmp_path, monkeypatch):
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
     run_ok(capsys, argv(trainer_=trainer(steps=1000), wandb=None) + ["--wandb"])
     path = os.path.join("Pendulum-v1", "NormalRandom", "0")
-    _, rows = read_log(path)
+    rows = read_log(path)
     assert column(rows, "train/steps") == [1000]
     runs = glob.glob(os.path.join(path, "wandb", "offline-run-*"))
     assert len(runs) == 1, "no offline wandb run folder in the run folder"
@@ -414,7 +390,7 @@ def test_wandb_offline(capsys, tmp_path, monkeypatch):
 def test_hook_adds_a_column(capsys):
     hook = "trainer.register_hook('epoch_end', lambda trainer: {'custom/metric': 42.0})"
     run_ok(capsys, argv(before_training=hook))
-    header, rows = read_log(os.path.join("Pendulum-v1", "NormalRandom", "0"))
+    header, rows = read_log_with_header(os.path.join("Pendulum-v1", "NormalRandom", "0"))
     assert "custom/metric" in header
     assert column(rows, "custom/metric") == [42.0, 42.0]
 
@@ -426,7 +402,7 @@ def test_hook_stops_training_with_a_final_checkpoint(capsys):
                         before_training=hook))
     path = os.path.join("Pendulum-v1", "NormalRandom", "0")
     assert checkpoint_names(path) == ["step_1000.pt"]
-    _, rows = read_log(path)
+    rows = read_log(path)
     assert column(rows, "train/steps") == [500, 1000]
     assert checkpoint.load(os.path.join(path, "checkpoints", "step_1000.pt"))["trainer"]["steps"] == 1000
 
@@ -470,7 +446,7 @@ def test_hooks_from_python(tmp_path):
     assert len([call for call in calls if call[0] == "after_update"]) == 20
     assert [call for call in calls if call[0] == "epoch_end"] == [("epoch_end", 500), ("epoch_end", 1000)]
     assert calls[-1] == ("checkpoint", True)
-    _, rows = read_log(tmp_path / "python_run")
+    rows = read_log(tmp_path / "python_run")
     assert column(rows, "train/steps") == [500, 1000]
 
 
@@ -579,7 +555,7 @@ def test_module_entry_point(tmp_path):
     assert good.returncode == 0, good.stderr
     path = tmp_path / "Pendulum-v1" / "NormalRandom" / "0"
     assert (path / "checkpoints" / "step_1000.pt").is_file()
-    assert column(read_log(path)[1], "train/steps") == [1000]
+    assert column(read_log(path), "train/steps") == [1000]
     assert "tonic_trl.train" in read_config(path)["resolved"]["command"]
 
     bad = subprocess.run([sys.executable, "-m", "tonic_trl.train", *argv(env="tonic_trl.envs.Gym('Nope-v0')")],
@@ -636,7 +612,7 @@ def test_nan_action_stops_training(capsys):
     path, state = last_checkpoint_of(message)
     assert os.path.basename(path) == "step_600.pt"
     assert state["trainer"]["steps"] == 600
-    _, rows = read_log(os.path.join("Pendulum-v1", "NanAgent", "0"))
+    rows = read_log(os.path.join("Pendulum-v1", "NanAgent", "0"))
     assert column(rows, "train/steps") == [500]
 
 
@@ -654,7 +630,7 @@ def test_nan_loss_stops_training(capsys):
     message = assert_one_line_error(code, err, "'actor/loss'", "step 1000", "last checkpoint")
     path, state = last_checkpoint_of(message)
     assert os.path.basename(path) == "step_1000.pt" and state["trainer"]["steps"] == 1000
-    _, rows = read_log(os.path.join("Pendulum-v1", "NanAgent", "0"))
+    rows = read_log(os.path.join("Pendulum-v1", "NanAgent", "0"))
     assert column(rows, "actor/loss") == [1.0]
 
 

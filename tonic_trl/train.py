@@ -12,6 +12,7 @@ import contextlib
 import difflib
 import os
 import platform
+import subprocess
 import sys
 
 import yaml
@@ -63,9 +64,27 @@ def versions():
     import torchrl
 
     import tonic_trl
-    return {"python": platform.python_version(), "torch": str(torch.__version__), "torchrl": str(torchrl.__version__),
-            "tensordict": str(tensordict.__version__), "gymnasium": str(gymnasium.__version__),
-            "tonic_trl": tonic_trl.__version__}
+    found = {"python": platform.python_version(), "torch": str(torch.__version__),
+             "torchrl": str(torchrl.__version__), "tensordict": str(tensordict.__version__),
+             "gymnasium": str(gymnasium.__version__), "tonic_trl": tonic_trl.__version__}
+    commit = source_commit(os.path.dirname(tonic_trl.__file__))
+    if commit:
+        found["tonic_trl_commit"] = commit
+    return found
+
+
+def source_commit(folder):
+    """The git commit of a source checkout, with "+changes" when its tree differs from it;
+    None outside a git checkout (an installed wheel) or without git."""
+    try:
+        def git(*arguments):
+            return subprocess.run(["git", "-C", folder, *arguments], capture_output=True, text=True,
+                                  timeout=10, check=True).stdout.strip()
+        commit = git("rev-parse", "HEAD")
+        changed = git("status", "--porcelain", "--untracked-files=no", ".")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+changes" if changed else "")
 
 
 def train(header=None, agent=None, environment=None, test_environment=None, trainer=None,

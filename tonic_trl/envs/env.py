@@ -18,6 +18,7 @@ from tonic_trl import seeding
 
 _NOT_CARRIED = ("next", "action", "reward")
 _ENV_ENTRIES = ("observation", "step_count", "done", "terminated", "truncated")
+_NEXT_ENTRIES = ("observation", "reward", "terminated", "truncated", "done", "step_count")
 
 
 def _set_next(tensordict, next_tensordict):
@@ -94,15 +95,17 @@ class TonicEnv(EnvBase):
         """Steps the workers; returns the entries of ("next", ...) and, with `auto_reset`,
         the core's observations and lengths to act on next, and whether a worker was reset."""
         actions = tensordict.get("action")
-        if actions.requires_grad or actions.device.type != "cpu":
-            actions = actions.detach().cpu()
-        result = self.workers.step(actions.numpy(), auto_reset=auto_reset)
-        observations, rewards, terminated, truncated, done, lengths = result[:6]
+        try:
+            actions = actions.numpy()
+        except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
+            actions = actions.detach().cpu().numpy()
+        result = self.workers.step(actions, auto_reset=auto_reset)
+        observations = result[0]
         if not np.isfinite(observations).all():
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
-        entries = {"observation": self._tensor(observations), "reward": self._tensor(rewards),
-                   "step_count": self._tensor(lengths), "terminated": self._tensor(terminated),
-                   "truncated": self._tensor(truncated), "done": self._tensor(done)}
+        # The core's order: observations, rewards, terminated, truncated, done, lengths.
+        arrays = result[:6] if self._batched else [array[0] for array in result[:6]]
+        entries = dict(zip(_NEXT_ENTRIES, map(torch.from_numpy, arrays)))
         return entries, result[6:], auto_reset and result[6] is not observations
 
     def _step(self, tensordict):
@@ -124,7 +127,8 @@ class TonicEnv(EnvBase):
         if reset:
             following.update(self._root_entries(observations, lengths))
         else:
-            following.update((key, entries[key]) for key in _ENV_ENTRIES)
+            for key in _ENV_ENTRIES:
+                following[key] = entries[key]
         return tensordict, TensorDict._new_unsafe(following, batch_size=self._shape)
 
     def _set_seed(self, seed):
