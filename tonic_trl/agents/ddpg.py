@@ -65,11 +65,18 @@ class DDPG(Agent):
             model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
             self.loss = self.loss_fn(model["actor"], model["critics"])
         self.normalizer = model.get("normalizer")
-        self.actor_optimizer = self.actor_optimizer_fn(self.loss.actor_network.parameters())
+        self.actor_optimizer = self.actor_optimizer_fn(self._actor_parameters())
         self.critic_optimizer = self.critic_optimizer_fn(self.loss.qvalue_network.parameters())
         self.replay.initialize(seeding.derive(seed, 1))
-        self.test_policy = DeterministicPolicy(self.loss.actor_network)
-        self.policy = self.exploration.initialize(self.test_policy, action_spec.shape[-1], seeding.derive(seed, 2))
+        self.test_policy, self.policy = self._policies(action_spec.shape[-1], seed)
+
+    def _actor_parameters(self):
+        return list(self.loss.actor_network.parameters())
+
+    def _policies(self, action_size, seed):
+        """(test policy, training policy): the actor's action, and the exploration around it."""
+        test_policy = DeterministicPolicy(self.loss.actor_network)
+        return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))
 
     def update(self, batch, steps):
         self.replay.extend(batch)

@@ -38,21 +38,15 @@ class MPO(ddpg.DDPG):
         self.exploration = None  # set by initialize: the policy's own sampler
 
     def initialize(self, observation_spec, action_spec, seed=None):
-        seed = 0 if seed is None else seed
-        with torch.random.fork_rng(devices=[]):  # initial weights from the seed, global stream untouched
-            torch.manual_seed(seeding.derive(seed, 0))
-            model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
-            self.loss = self.loss_fn(model["actor"], model["critics"])
-        self.normalizer = model.get("normalizer")
-        self.actor_optimizer = self.actor_optimizer_fn(self.loss.actor_network.parameters())
+        super().initialize(observation_spec, action_spec, seed)
         self.dual_optimizer = self.dual_optimizer_fn(self.loss.dual_parameters())
-        self.critic_optimizer = self.critic_optimizer_fn(self.loss.qvalue_network.parameters())
-        self.replay.initialize(seeding.derive(seed, 1))
+
+    def _policies(self, action_size, seed):
         # Samples under ExplorationType.RANDOM (training), the mean otherwise (tests). It
         # stands in DDPG's "exploration" place: the loop sets its (unused) step counter and
         # saves its generator with the agent.
-        self.policy = self.test_policy = self.exploration = models.GaussianPolicy(
-            self.loss.actor_network, seeding.derive(seed, 2))
+        self.exploration = models.GaussianPolicy(self.loss.actor_network, seeding.derive(seed, 2))
+        return self.exploration, self.exploration
 
     def _step(self, optimizer, loss_and_metrics):
         if optimizer is not self.actor_optimizer:

@@ -64,15 +64,13 @@ class SAC(ddpg.DDPG):
                          actor_optimizer=actor_optimizer or optimizers.adam(lr),
                          critic_optimizer=critic_optimizer or optimizers.adam(lr))
 
-    def initialize(self, observation_spec, action_spec, seed=None):
-        super().initialize(observation_spec, action_spec, seed)
-        seed = 0 if seed is None else seed
+    def _actor_parameters(self):  # a learned log alpha is stepped with the actor
+        return [*super()._actor_parameters(), *([self.loss.log_alpha] if self.loss.learn_alpha else [])]
+
+    def _policies(self, action_size, seed):
         # DDPG's policies act with the actor's output; SAC's squash (a sample of) its Gaussian.
-        self.test_policy = SquashedGaussianPolicy(self.loss.actor_network, seeding.derive(seed, 3))
-        self.policy = self.exploration.initialize(self.test_policy, action_spec.shape[-1], seeding.derive(seed, 2))
-        if self.loss.learn_alpha:  # log alpha is stepped with the actor
-            self.actor_optimizer = self.actor_optimizer_fn([*self.loss.actor_network.parameters(),
-                                                            self.loss.log_alpha])
+        test_policy = SquashedGaussianPolicy(self.loss.actor_network, seeding.derive(seed, 3))
+        return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))
 
     def stateful(self):
         return {**super().stateful(), "policy": self.test_policy}
