@@ -10,6 +10,8 @@ Experiments (each run one thread, one at a time per `run` call; finished runs ar
 - pendulum: SAC and MPO on Pendulum-v1, seeds 0-2, 30k steps, with a short warm-up: the
   first update phase at 1000 steps (Tonic: 10000) and, for SAC, uniform actions until
   1000 steps (Tonic: 20000). Target: a test score >= -250.
+- pendulum-auto: the option SAC(alpha="auto") (learned entropy coefficient) in the same
+  setting as pendulum's SAC, next to the default fixed alpha 0.2.
 - cartpole: MPO with Tonic's defaults on ControlSuite('cartpole-swingup'), seed 0, 150k
   steps. Target: >= 700.
 - cheetah: SAC with Tonic's defaults on HalfCheetah-v5, seed 0, 100k steps; cheetah-sb3:
@@ -30,6 +32,8 @@ SHORT_WARM_UP = {
     "SAC": "tonic_trl.agents.SAC(replay=tonic_trl.replays.Buffer(steps_before_batches=1000), "
            "exploration=tonic_trl.explorations.NoActionNoise(start_steps=1000))",
     "MPO": "tonic_trl.agents.MPO(replay=tonic_trl.replays.Buffer(return_steps=5, steps_before_batches=1000))",
+    "SAC-auto": "tonic_trl.agents.SAC(alpha='auto', replay=tonic_trl.replays.Buffer(steps_before_batches=1000), "
+                "exploration=tonic_trl.explorations.NoActionNoise(start_steps=1000))",
 }
 
 
@@ -42,6 +46,10 @@ EXPERIMENTS = {
     "pendulum": [("Pendulum-v1", agent, seed, ["--agent", SHORT_WARM_UP[agent], "--environment", PENDULUM,
                                                "--trainer", trainer(30000, 2000)], -250)
                  for seed in (0, 1, 2) for agent in ("SAC", "MPO")],
+    "pendulum-auto": [("Pendulum-v1", "SAC-auto", seed, ["--agent", SHORT_WARM_UP["SAC-auto"], "--environment",
+                                                         PENDULUM, "--trainer", trainer(30000, 2000),
+                                                         "--name", "SAC-auto"], -250)
+                      for seed in (0, 1, 2)],
     "cartpole": [("cartpole-swingup", "MPO", 0, ["--agent", "tonic_trl.agents.MPO()", "--environment",
                                                  "tonic_trl.envs.ControlSuite('cartpole-swingup')",
                                                  "--trainer", trainer(150000, 10000)], 700)],
@@ -159,10 +167,10 @@ def report(root, output):
     lines += [f"python benchmark/learn_sac_mpo.py report --root {root} --output benchmark/results/learning_sac_mpo.md",
               "```", "", "Each tonic_trl run is `python -m tonic_trl.train ARGS --seed SEED` with:", ""]
     for name, runs in EXPERIMENTS.items():
-        for env_name, agent, _, arguments, _ in runs[:2] if name == "pendulum" else runs:
+        for env_name, agent, _, arguments, _ in runs[:2] if name == "pendulum" else runs[:1]:
             lines.append(f"- {name}, {agent}: `{' '.join(map(quote, arguments))}`")
     lines.append("")
-    for agent in ("SAC", "MPO"):
+    for agent in ("SAC", "SAC-auto", "MPO"):
         lines += table(root, f"Pendulum-v1, {agent} (short warm-up)",
                        [(f"seed {seed}", os.path.join(root, "Pendulum-v1", agent, str(seed))) for seed in (0, 1, 2)],
                        -250)

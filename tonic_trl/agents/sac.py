@@ -2,9 +2,7 @@
 with a tanh-squashed Gaussian actor, twin critics and a fixed entropy coefficient."""
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import explorations, losses, models, normalizers, optimizers, seeding
 from tonic_trl.agents import ddpg
@@ -16,34 +14,6 @@ def default_model(observation_size, action_size):
                            models.GaussianPolicyHead(256, action_size, loc_activation=nn.Identity()))
     return dict(actor=actor, critics=[ddpg.critic(observation_size, action_size, normalizer) for _ in range(2)],
                 normalizer=normalizer)  # the pre-tanh loc is unbounded, its scale in [1e-4, 1]
-
-
-class SquashedGaussianPolicy(TensorDictModuleBase):
-    """Writes "action": tanh(loc + scale * N(0, 1)) under ExplorationType.RANDOM (noise from
-    its own generator, saved in its state_dict), tanh(loc) otherwise (Tonic's test action).
-    The network, observation -> (loc, scale), is held by reference."""
-
-    in_keys, out_keys = ["observation"], ["action"]
-
-    def __init__(self, network, seed=None):
-        super().__init__()
-        object.__setattr__(self, "network", network)
-        self.generator = torch.Generator()
-        self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
-
-    @torch.no_grad()
-    def forward(self, tensordict):
-        loc, scale = self.network(tensordict.get("observation"))
-        if exploration_type() == ExplorationType.RANDOM:
-            loc = loc + scale * torch.randn(loc.shape, generator=self.generator)
-        tensordict.set("action", torch.tanh(loc))
-        return tensordict
-
-    def get_extra_state(self):
-        return {"generator": self.generator.get_state()}
-
-    def set_extra_state(self, state):
-        self.generator.set_state(state["generator"])
 
 
 class SAC(ddpg.DDPG):
@@ -69,7 +39,7 @@ class SAC(ddpg.DDPG):
 
     def _policies(self, action_size, seed):
         # DDPG's policies act with the actor's output; SAC's squash (a sample of) its Gaussian.
-        test_policy = SquashedGaussianPolicy(self.loss.actor_network, seeding.derive(seed, 3))
+        test_policy = models.GaussianPolicy(self.loss.actor_network, seeding.derive(seed, 3), squash=torch.tanh)
         return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))
 
     def stateful(self):

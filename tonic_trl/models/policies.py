@@ -19,15 +19,17 @@ class GaussianPolicy(TensorDictModuleBase):
     Nothing else is written per step: an on-policy agent's weights and normalizer are
     fixed during collection, so it recomputes log-probs (and loc/scale) for the whole
     segment in one batched pass at update time. The network is held by reference (like
-    the normalizer), so the policy's state is just its generator.
+    the normalizer), so the policy's state is just its generator. `squash` (e.g.
+    torch.tanh, SAC's) maps the sample or loc onto the action.
     """
 
     in_keys = ["observation"]
     out_keys = ["action"]
 
-    def __init__(self, network, seed=None):
+    def __init__(self, network, seed=None, squash=None):
         super().__init__()
         object.__setattr__(self, "network", network)
+        self.squash = squash
         self.generator = torch.Generator()
         self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
 
@@ -36,7 +38,7 @@ class GaussianPolicy(TensorDictModuleBase):
         loc, scale = self.network(tensordict.get("observation"))
         if exploration_type() == ExplorationType.RANDOM:
             loc = loc + scale * torch.randn(loc.shape, generator=self.generator)
-        tensordict.set("action", loc)
+        tensordict.set("action", loc if self.squash is None else self.squash(loc))
         return tensordict
 
     def get_extra_state(self):
