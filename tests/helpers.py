@@ -4,7 +4,10 @@ import csv
 import os
 
 import numpy as np
+import pytest
 import torch
+
+from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 
 TIME_COLUMNS = {"train/seconds", "train/epoch_seconds", "train/steps_per_second"}
 
@@ -42,3 +45,21 @@ def assert_same(a, b, where="state"):
         assert np.array_equal(a, b), f"{where}: arrays differ"
     else:
         assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+@pytest.fixture
+def in_tmp_path(tmp_path, monkeypatch):
+    """Run in tmp_path, where run folders and dm_control's crashes.txt go."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(RUN_PATH_VARIABLE, str(tmp_path))
+    return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: small-tensor updates are dispatch-bound, a second thread on a busy
+    2-core machine makes them many times slower, and results must not depend on it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -17,22 +17,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, explorations, losses, models
 from tonic_trl.agents import D4PG, DDPG, TD3, TD4
-from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.losses import D4PGLoss, DDPGLoss, TD3Loss, TD4Loss, categorical_projection
 from tonic_trl.replays import Buffer
 from tonic_trl.train import main
 
-from helpers import assert_same, read_log, without_time
+from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # on a loaded 2-core machine, 2 OpenMP threads are 10x slower
-    yield
-    torch.set_num_threads(threads)
 
 
 def batch(observations, actions, next_observations, rewards, terminated, truncated):
@@ -481,13 +472,6 @@ def short(agent, extra=""):
 def trainer(steps, save_steps=None, epoch_steps=500):
     return (f"tonic_trl.Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps={save_steps or steps}, "
             "test_episodes=1, show_progress=False)")
-
-
-@pytest.fixture
-def in_tmp_path(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv(RUN_PATH_VARIABLE, str(tmp_path))
-    return tmp_path
 
 
 @pytest.mark.parametrize("agent, flags", [("DDPG", []), ("TD3", ["--sequential", "2"]), ("D4PG", []),

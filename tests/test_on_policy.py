@@ -16,31 +16,15 @@ import tonic_trl
 from tonic_trl import checkpoint, losses
 from tonic_trl.agents import A2C, PPO, TRPO
 from tonic_trl.envs import Gym, distribute
-from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.replays import Segment
 from tonic_trl.train import main
 
-from helpers import assert_same, read_log, without_time
+from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+
+pytestmark = pytest.mark.usefixtures("in_tmp_path")
 
 DISCOUNT, TRACE_DECAY = 0.99, 0.97
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
-
-
-@pytest.fixture(autouse=True)
-def in_tmp_path(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv(RUN_PATH_VARIABLE, str(tmp_path))
-    return tmp_path
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small-tensor updates are dispatch-bound: on a shared 2-core box a second intra-op
-    thread makes them up to 50x slower, and results must not depend on the thread count."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # ---------------------------------------------------------------------------

@@ -18,28 +18,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, losses, models
 from tonic_trl.agents import MPO, SAC
-from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.losses.mpo import weights_and_temperature_loss
 from tonic_trl.train import main
 
-from helpers import assert_same, read_log, without_time
+from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+
+pytestmark = pytest.mark.usefixtures("in_tmp_path")
 
 OBSERVATION, ACTION, BATCH, SAMPLES = 3, 2, 5, 4
-
-
-@pytest.fixture(autouse=True)
-def in_tmp_path(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv(RUN_PATH_VARIABLE, str(tmp_path))
-    return tmp_path
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # ---------------------------------------------------------------------------
