@@ -77,30 +77,39 @@ class Workers:
         truncations, dones and episode lengths, each [W, 1]; with `auto_reset`, also the
         observations to act on next (resets applied) and their lengths."""
         actions = self.env_actions(np.asarray(actions, np.float32).reshape(len(self.envs), -1))
-        if len(self.envs) == 1:  # the common case, without the per-worker lists
-            observation, reward, terminated, truncated, _ = self.envs[0].step(actions[0])
-            observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
-            rewards = np.array([[reward]], np.float32)
-            terminated, truncated = np.array([[terminated]], bool), np.array([[truncated]], bool)
-        else:
-            outputs = [env.step(action) for env, action in zip(self.envs, actions)]
-            observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
-            rewards = np.array([[output[1]] for output in outputs], np.float32)
-            terminated = np.array([[output[2]] for output in outputs], bool)
-            truncated = np.array([[output[3]] for output in outputs], bool)
-        self.lengths = lengths = self.lengths + 1
-        timeouts = lengths >= self.max_episode_steps
-        if self.terminal_timeouts:
-            terminated |= timeouts
-        truncated = (truncated | timeouts) & ~terminated
-        done = terminated | truncated
-        self.observations = observations
-        result = (observations, rewards, terminated, truncated, done, lengths)
+        result = self._step_one(actions[0]) if len(self.envs) == 1 else self._step_all(actions)
+        self.observations, self.lengths = result[0], result[5]
         if auto_reset:
+            done = result[4]
             if done.any():
                 self.reset(done[:, 0])
             result += self.current()
         return result
+
+    def _step_all(self, actions):
+        outputs = [env.step(action) for env, action in zip(self.envs, actions)]
+        observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
+        rewards = np.array([[output[1]] for output in outputs], np.float32)
+        terminated = np.array([[output[2]] for output in outputs], bool)
+        truncated = np.array([[output[3]] for output in outputs], bool)
+        lengths = self.lengths + 1
+        timeouts = lengths >= self.max_episode_steps
+        if self.terminal_timeouts:
+            terminated |= timeouts
+        truncated = (truncated | timeouts) & ~terminated
+        return observations, rewards, terminated, truncated, terminated | truncated, lengths
+
+    def _step_one(self, action):
+        """`_step_all` for one env, with the flags in Python (a few us less per step)."""
+        observation, reward, terminated, truncated, _ = self.envs[0].step(action)
+        length = int(self.lengths[0, 0]) + 1
+        timeout = length >= self.max_episode_steps
+        terminated = bool(terminated) or (self.terminal_timeouts and timeout)
+        truncated = (bool(truncated) or timeout) and not terminated
+        flags = np.array([[[terminated]], [[truncated]], [[terminated or truncated]]])
+        observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
+        return (observations, np.array([[reward]], np.float32), flags[0], flags[1], flags[2],
+                np.array([[length]], np.int64))
 
     def close(self):
         for env in self.envs:
