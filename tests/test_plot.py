@@ -272,3 +272,17 @@ def test_headless_without_display_does_not_block(logs, tmp_path):
                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "results.png").exists()
+
+
+def test_shipped_baseline_data_loads_with_three_seeds_per_reference_run():
+    runs = plot.load_baselines(["all"], str(plot.DEFAULT_BASELINES), "train/steps", "test/episode_score")
+    seeds = {}
+    for run in runs:
+        seeds.setdefault((run.env, run.agent), set()).add(run.seed)
+    off_policy = ["DDPG", "TD3", "D4PG", "TD4", "SAC", "MPO", "NormalRandom", "UniformRandom",
+                  "OrnsteinUhlenbeck", "Constant"]
+    expected = ([("InvertedPendulum-v5", agent) for agent in ("A2C", "PPO", "TRPO")]
+                + [("Pendulum-v1", agent) for agent in off_policy]
+                + [("cartpole-swingup", agent) for agent in ("D4PG", "TD4", "MPO")])
+    for key in expected:
+        assert len(seeds.get(key, ())) == 3, (key, seeds.get(key))
