@@ -80,6 +80,7 @@ def source_commit(folder):
         def git(*arguments):
             return subprocess.run(["git", "-C", folder, *arguments], capture_output=True, text=True,
                                   timeout=10, check=True).stdout.strip()
+        git("ls-files", "--error-unmatch", "__init__.py")  # the package is tracked, not in some other repo
         commit = git("rev-parse", "HEAD")
         changed = git("status", "--porcelain", "--untracked-files=no", ".")
     except (OSError, subprocess.SubprocessError):
