@@ -32,6 +32,7 @@ Systems:
 
 import argparse
 import copy
+import functools
 import json
 import os
 import statistics
@@ -163,9 +164,8 @@ def polyak(online, target, fused):
                 target_parameter.data.copy_(TAU * parameter.data + (1 - TAU) * target_parameter.data)
 
 
-def td3_learner(observation_size, action_size, fused=False):
+def td3_learner(observation_size, action_size):
     """(act(observation) -> action, update(step, batch)) of CleanRL's td3_continuous_action.py."""
-    assert not fused, "the TD3 loop is CleanRL's only"
     actor = nn.Sequential(mlp(observation_size, action_size), nn.Tanh())
     critics = TwoCritics(observation_size + action_size)
     target_actor, target_critics = copy.deepcopy(actor), copy.deepcopy(critics)
@@ -190,8 +190,8 @@ def td3_learner(observation_size, action_size, fused=False):
             actor_optimizer.zero_grad()
             actor_loss.backward()
             actor_optimizer.step()
-            polyak(actor, target_actor, fused)
-            polyak(critics, target_critics, fused)
+            polyak(actor, target_actor, fused=False)
+            polyak(critics, target_critics, fused=False)
 
     return act, update
 
@@ -231,7 +231,7 @@ def sac_learner(observation_size, action_size, fused=False):
     return (lambda observation: sample(observation)[0]), update
 
 
-def hand_system(algorithm, fused=False):
+def hand_system(learner):
     """The learner's updates after every env step, on a raw gymnasium env and a preallocated replay."""
     import gymnasium
     import numpy as np
@@ -239,7 +239,7 @@ def hand_system(algorithm, fused=False):
     torch.manual_seed(0)
     env = gymnasium.make("HalfCheetah-v5")
     observation_size, action_size = env.observation_space.shape[0], env.action_space.shape[0]
-    act, update = (td3_learner if algorithm == "td3" else sac_learner)(observation_size, action_size, fused)
+    act, update = learner(observation_size, action_size)
     observations, next_observations = torch.zeros(SIZE, observation_size), torch.zeros(SIZE, observation_size)
     actions, rewards, terminals = torch.zeros(SIZE, action_size), torch.zeros(SIZE), torch.zeros(SIZE)
     observation, _ = env.reset(seed=0)
@@ -265,9 +265,10 @@ def hand_system(algorithm, fused=False):
 
 SYSTEMS = {
     "td3": {"tonic_trl": lambda: tonic_trl_system("td3"), "sb3": lambda: sb3_system("td3"),
-            "hand": lambda: hand_system("td3"), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
+            "hand": lambda: hand_system(td3_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
     "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
-            "hand": lambda: hand_system("sac"), "hand-fused": lambda: hand_system("sac", fused=True)},
+            "hand": lambda: hand_system(sac_learner),
+            "hand-fused": lambda: hand_system(functools.partial(sac_learner, fused=True))},
 }
 
 
