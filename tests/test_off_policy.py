@@ -425,6 +425,23 @@ def test_lean_adam_equals_torch_adam_and_resumes():
     assert lean._state_lists is not None  # the lean path did run
 
 
+def test_lean_adam_runs_step_hooks_and_zero_grad_clears():
+    from tonic_trl.optimizers import Adam
+    parameter = nn.Parameter(torch.ones(3))
+    lean, calls = Adam([parameter], lr=0.1), []
+    for _ in range(2):  # the second step takes the lean path
+        parameter.grad = torch.ones(3)
+        lean.step()
+    handle = lean.register_step_pre_hook(lambda *_: calls.append("pre"))
+    lean.register_step_post_hook(lambda *_: calls.append("post"))
+    parameter.grad = torch.ones(3)
+    lean.step()
+    assert calls == ["pre", "post"]
+    handle.remove()
+    lean.zero_grad()
+    assert parameter.grad is None
+
+
 # ---------------------------------------------------------------------------
 # 4. Agents: TD3's delay, smoke runs, determinism, exact resume
 

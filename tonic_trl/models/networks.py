@@ -11,6 +11,8 @@ def MLP(in_size, sizes, activation=nn.ReLU):
     layers = []
     for size in sizes:
         layers += [nn.Linear(in_size, size), activation()]
+        if isinstance(layers[-1], nn.ReLU):
+            layers[-1].inplace = True  # the same values and gradients, without a new tensor per layer
         in_size = size
     return nn.Sequential(*layers)
 
