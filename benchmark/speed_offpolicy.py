@@ -26,6 +26,9 @@ Systems:
   parameter loop, raw gymnasium, preallocated tensor replay, an update after every step).
 - hand-fused (sac): the same with the critics as one batched module (one baddbmm per
   layer), Adam(fused=True) and a foreach-lerp Polyak update.
+- hand-manual (td3): `ManualTD3`, the hand loop with every gradient written out (no
+  autograd, modules or optimizer objects; stacked critics, the fused Adam kernel, a foreach
+  lerp): an estimate of the fastest eager PyTorch TD3 on a CPU.
 - tonic_default (td3): tonic_trl's TD3 with Tonic's own batch of 100; not the same FLOPs,
   reported for reference.
 """
@@ -196,6 +199,97 @@ def td3_learner(observation_size, action_size):
     return act, update
 
 
+class ManualTD3:
+    """TD3 with every gradient written out by hand (no autograd, no modules, no optimizer
+    objects): the twin critics stacked ([2, in, out], one bmm per layer and pass), the
+    fused Adam kernel called directly, one foreach lerp for the targets. The same maths
+    as td3_learner; an estimate of the fastest eager PyTorch TD3 update on a CPU."""
+
+    def __init__(self, observation_size, action_size):
+        actor, critics = mlp(observation_size, action_size), [mlp(observation_size + action_size, 1) for _ in range(2)]
+        self.actor = [tensor.detach().clone() for layer in actor[::2] for tensor in (layer.weight.t(), layer.bias)]
+        self.critic = [torch.stack([tensor(critic[index]) for critic in critics]).clone() for index in (0, 2, 4)
+                       for tensor in (lambda layer: layer.weight.detach().t(), lambda layer: layer.bias.detach()[None])]
+        self.target_actor, self.target_critic = [t.clone() for t in self.actor], [t.clone() for t in self.critic]
+        self.adam = {id(group): ([torch.zeros_like(t) for t in group], [torch.zeros_like(t) for t in group],
+                                 [torch.zeros(()) for _ in group]) for group in (self.actor, self.critic)}
+        self.observation_size = observation_size
+
+    @staticmethod
+    def actor_forward(parameters, observations):
+        w1, b1, w2, b2, w3, b3 = parameters
+        h1 = torch.addmm(b1, observations, w1).relu_()
+        h2 = torch.addmm(b2, h1, w2).relu_()
+        return torch.tanh(torch.addmm(b3, h2, w3)), h1, h2
+
+    @staticmethod
+    def critic_forward(parameters, inputs):
+        w1, b1, w2, b2, w3, b3 = parameters
+        inputs = inputs.expand(w1.shape[0], *inputs.shape)
+        h1 = torch.baddbmm(b1, inputs, w1).relu_()
+        h2 = torch.baddbmm(b2, h1, w2).relu_()
+        return torch.baddbmm(b3, h2, w3), inputs, h1, h2
+
+    @staticmethod
+    def critic_backward(parameters, outputs_grad, inputs, h1, h2, weights=True):
+        """Weight gradients (if `weights`) and the gradient of the first layer's input."""
+        w1, _, w2, _, w3, _ = parameters
+        h2_grad = torch.bmm(outputs_grad, w3.transpose(1, 2)).mul_(h2 > 0)
+        h1_grad = torch.bmm(h2_grad, w2.transpose(1, 2)).mul_(h1 > 0)
+        if not weights:
+            return torch.bmm(h1_grad, w1.transpose(1, 2))
+        return [torch.bmm(inputs.transpose(1, 2), h1_grad), h1_grad.sum(1, keepdim=True),
+                torch.bmm(h1.transpose(1, 2), h2_grad), h2_grad.sum(1, keepdim=True),
+                torch.bmm(h2.transpose(1, 2), outputs_grad), outputs_grad.sum(1, keepdim=True)]
+
+    def step_adam(self, parameters, grads):
+        exp_avgs, exp_avg_sqs, steps = self.adam[id(parameters)]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(parameters, grads, exp_avgs, exp_avg_sqs, [], steps, lr=LEARNING_RATE["td3"], beta1=0.9,
+                           beta2=0.999, weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False, grad_scale=None,
+                           found_inf=None)
+
+    def critic_gradients(self, observations, actions, rewards, next_observations, terminals):
+        next_actions = self.actor_forward(self.target_actor, next_observations)[0]
+        noise = (torch.randn_like(next_actions) * 0.2).clamp(-0.5, 0.5)
+        next_actions = (next_actions + noise).clamp(-1, 1)
+        next_values = self.critic_forward(self.target_critic, torch.cat([next_observations, next_actions], -1))[0]
+        y = rewards + (1 - terminals) * GAMMA * next_values[..., 0].min(0).values
+        values, inputs, h1, h2 = self.critic_forward(self.critic, torch.cat([observations, actions], -1))
+        outputs_grad = (values[..., 0] - y).mul_(2 / y.shape[0]).unsqueeze(-1)  # of sum_n mean_b (q_n - y)^2
+        return self.critic_backward(self.critic, outputs_grad, inputs, h1, h2)
+
+    def actor_gradients(self, observations):
+        w1, b1, w2, b2, w3, b3 = self.actor
+        actions, h1, h2 = self.actor_forward(self.actor, observations)
+        critic = [tensor[:1] for tensor in self.critic]  # critic 1
+        values, inputs, c1, c2 = self.critic_forward(critic, torch.cat([observations, actions], -1))
+        inputs_grad = self.critic_backward(critic, torch.full_like(values, -1 / values.shape[1]), inputs, c1, c2,
+                                           weights=False)
+        pre_grad = inputs_grad[0, :, self.observation_size:] * (1 - actions * actions)  # through the tanh
+        h2_grad = torch.mm(pre_grad, w3.t()).mul_(h2 > 0)
+        h1_grad = torch.mm(h2_grad, w2.t()).mul_(h1 > 0)
+        return [torch.mm(observations.t(), h1_grad), h1_grad.sum(0), torch.mm(h1.t(), h2_grad), h2_grad.sum(0),
+                torch.mm(h2.t(), pre_grad), pre_grad.sum(0)]
+
+
+def td3_manual_learner(observation_size, action_size):
+    """(act, update) of ManualTD3, the same schedule as td3_learner."""
+    td3 = ManualTD3(observation_size, action_size)
+
+    def act(observation):
+        action = td3.actor_forward(td3.actor, observation[None])[0][0]
+        return (action + 0.1 * torch.randn_like(action)).clamp(-1, 1)
+
+    def update(step, observations, actions, rewards, next_observations, terminals):
+        td3.step_adam(td3.critic, td3.critic_gradients(observations, actions, rewards, next_observations, terminals))
+        if step % 2 == 0:
+            td3.step_adam(td3.actor, td3.actor_gradients(observations))
+            torch._foreach_lerp_(td3.target_actor + td3.target_critic, td3.actor + td3.critic, TAU)
+
+    return act, update
+
+
 def sac_learner(observation_size, action_size, fused=False):
     """(act, update) of a CleanRL-style SAC with a fixed alpha and Tonic's squashed Gaussian."""
     actor = mlp(observation_size, 2 * action_size)
@@ -265,7 +359,8 @@ def hand_system(learner):
 
 SYSTEMS = {
     "td3": {"tonic_trl": lambda: tonic_trl_system("td3"), "sb3": lambda: sb3_system("td3"),
-            "hand": lambda: hand_system(td3_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
+            "hand": lambda: hand_system(td3_learner),
+            "hand-manual": lambda: hand_system(td3_manual_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
     "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
             "hand": lambda: hand_system(sac_learner),
             "hand-fused": lambda: hand_system(functools.partial(sac_learner, fused=True))},
@@ -295,6 +390,11 @@ def table(results, threads, rounds):
             cells += [f"{medians[kind][system] / medians[kind][other]:.2f}" for other in others]
         rounds_cell = ", ".join(f"{value['wall']:.0f}/{value['cpu']:.0f}" for value in results[system])
         lines.append(f"| {system} | " + " | ".join(cells) + f" | {rounds_cell} |")
+    if "sb3" in results:  # paired within each round, so drifts of the machine's speed cancel
+        lines += ["", "Per-round ratios to sb3 (wall-clock; median [min, max]):"]
+        for system in results:
+            ratios = sorted(mine["wall"] / theirs["wall"] for mine, theirs in zip(results[system], results["sb3"]))
+            lines.append(f"- {system}: {statistics.median(ratios):.2f} [{ratios[0]:.2f}, {ratios[-1]:.2f}]")
     return "\n".join(lines)
 
 

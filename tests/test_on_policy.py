@@ -441,3 +441,31 @@ def test_ppo_exact_resume():
     assert set(final[0]["agent"]) == {"model", "actor_optimizer", "critic_optimizer", "policy",
                                       "test_policy", "replay"}
     assert final[0]["agent"]["model"]["observation_normalizer.count"] == 2000
+
+
+def test_normalizer_reuses_its_last_result_only_while_nothing_changed():
+    from tonic_trl.normalizers import MeanStd
+    normalizer = MeanStd(shape=3, clip=5)
+    normalizer.record(torch.randn(50, 3, dtype=torch.float64) * 3 + 1)
+    normalizer.update()
+    values = torch.randn(4, 3)
+
+    def reference(inputs):
+        return ((inputs - normalizer.mean) / normalizer.std).clamp(-5, 5)
+
+    first = normalizer(values)
+    assert normalizer(values) is first and torch.equal(first, reference(values))
+    assert normalizer(values.clone()) is not first  # another tensor
+    values.mul_(2)  # the input changed in place
+    assert torch.equal(normalizer(values), reference(values))
+    normalizer.record(torch.randn(50, 3, dtype=torch.float64))
+    normalizer.update()  # new statistics
+    assert torch.equal(normalizer(values), reference(values))
+    state = {key: value + 1 if key in ("mean", "std") else value for key, value in normalizer.state_dict().items()}
+    normalizer.load_state_dict(state)
+    assert torch.equal(normalizer(values), reference(values))
+    output = normalizer(values)
+    output.add_(1)  # a caller changed the output in place
+    assert torch.equal(normalizer(values), reference(values))
+    with torch.inference_mode():
+        assert torch.equal(normalizer(values), reference(values))

@@ -19,6 +19,7 @@ class MeanStd(nn.Module):
         super().__init__()
         self.initial_mean, self.initial_std = float(mean), float(std)
         self.clip, self.min_std = clip, min_std
+        self._last = None  # (input, output, mean, std, versions) of the last call
         if shape is not None:
             self.initialize(shape)
 
@@ -34,10 +35,22 @@ class MeanStd(nn.Module):
         self.register_buffer("new_count", torch.zeros((), dtype=torch.float64))
 
     def forward(self, values):
+        # The actor and the critics of a loss normalize the same batch tensor: the last
+        # result is reused while neither the input, the output nor the statistics changed.
+        last = self._last
+        if (last is not None and last[0] is values and last[2] is self.mean and last[3] is self.std
+                and last[4] == self._versions(values, last[1])):
+            return last[1]
         normalized = (values - self.mean) / self.std
         if self.clip is not None:
             normalized = normalized.clamp(-self.clip, self.clip)
+        cacheable = not (values.requires_grad or normalized.requires_grad or torch.is_inference_mode_enabled()
+                         or values.is_inference())
+        self._last = (values, normalized, self.mean, self.std, self._versions(values, normalized)) if cacheable else None
         return normalized
+
+    def _versions(self, values, normalized):
+        return values._version, normalized._version, self.mean._version, self.std._version
 
     @torch.no_grad()
     def record(self, values):

@@ -63,16 +63,21 @@ class Ensemble(nn.Module):
         self._stacked = [module for module in self.network.modules() if isinstance(module, StackedLinear)]
 
     def forward(self, *inputs):
+        if inputs[0].dim() == 2:  # [B, d]: no reshaping needed
+            return self.network(*inputs)
         batch = inputs[0].shape[:-1]
         outputs = self.network(*(value.reshape(-1, value.shape[-1]) for value in inputs))
         return outputs.reshape(outputs.shape[0], *batch, outputs.shape[-1])
 
     @contextlib.contextmanager
     def member(self, index, detach=True):
-        for module in self._stacked:
-            module.member, module.detach = index, detach
+        self._select(index, detach)
         try:
             yield self
         finally:
-            for module in self._stacked:
-                module.member, module.detach = None, False
+            self._select(None, False)
+
+    def _select(self, index, detach):
+        for module in self._stacked:  # plain attributes: nn.Module.__setattr__ is slow
+            object.__setattr__(module, "member", index)
+            object.__setattr__(module, "detach", detach)
