@@ -1,0 +1,121 @@
+"""TD3 update phases without the env: tonic_trl's against the same maths with less framework,
+in one process, interleaved (A B C A B C ...), so that the host's drifts hit all alike.
+
+    nice -n -5 python benchmark/speed_td3_update.py --threads 2 --rounds 16
+
+Each system runs Tonic's update phase: 50 batches of 256 drawn from 6,000 stored random
+transitions (HalfCheetah's sizes: 17-d observations, 6-d actions), a critic step per batch,
+an actor step and a Polyak update every second batch.
+- tonic_trl: `agents.TD3()._update_phase()` (modules, TorchRL LossModule, lean Adam; it also
+  normalizes observations, which the others skip).
+- hand-autograd: `speed_offpolicy.ManualTD3`'s forward functions on plain tensors, gradients
+  by autograd, the fused Adam kernel called directly.
+- hand-manual: `ManualTD3` with its hand-written gradients (no autograd at all).
+Reported: milliseconds per batch (minimum and median over rounds) and each system's speed
+relative to tonic_trl's (from the minima).
+"""
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from benchmark.speed_offpolicy import GAMMA, TAU, ManualTD3
+
+OBSERVATION_SIZE, ACTION_SIZE, STORED, BATCH, BATCHES = 17, 6, 6000, 256, 50
+
+
+def transitions(generator):
+    return (torch.randn(STORED, OBSERVATION_SIZE, generator=generator),
+            torch.rand(STORED, ACTION_SIZE, generator=generator) * 2 - 1, torch.randn(STORED, generator=generator),
+            torch.randn(STORED, OBSERVATION_SIZE, generator=generator), torch.zeros(STORED))
+
+
+def tonic_trl_phase(data):
+    from torchrl.data import Bounded, Composite, Unbounded
+
+    from tonic_trl import agents, replays
+    agent = agents.TD3(replay=replays.Buffer(batch_size=BATCH, steps_before_batches=0, checkpoint=False))
+    agent.initialize(Composite(observation=Unbounded(shape=(OBSERVATION_SIZE,))),
+                     Bounded(-1, 1, shape=(ACTION_SIZE,)), seed=0)
+    observations, actions, rewards, next_observations, terminals = data
+    flags = torch.zeros(1, STORED, 1, dtype=torch.bool)
+    agent.replay.extend(TensorDict({
+        "observation": observations[None], "action": actions[None],
+        "next": {"observation": next_observations[None], "reward": rewards[None, :, None], "terminated": flags,
+                 "truncated": flags}}, batch_size=[1, STORED]))
+    agent.normalizer.record(observations)
+    agent.normalizer.update()
+    return agent._update_phase
+
+
+def hand_phase(data, manual):
+    td3 = ManualTD3(OBSERVATION_SIZE, ACTION_SIZE)
+    if not manual:
+        for tensor in td3.actor + td3.critic:
+            tensor.requires_grad_()
+
+    def critic_gradients(observations, actions, rewards, next_observations, terminals):
+        with torch.no_grad():
+            next_actions = td3.actor_forward(td3.target_actor, next_observations)[0]
+            next_actions = (next_actions + (torch.randn_like(next_actions) * 0.2).clamp(-0.5, 0.5)).clamp(-1, 1)
+            next_values = td3.critic_forward(td3.target_critic, torch.cat([next_observations, next_actions], -1))[0]
+            y = rewards + (1 - terminals) * GAMMA * next_values[..., 0].min(0).values
+        values = td3.critic_forward(td3.critic, torch.cat([observations, actions], -1))[0][..., 0]
+        return torch.autograd.grad((values - y).square().mean(-1).sum(), td3.critic)
+
+    def actor_gradients(observations):
+        critic = [tensor[:1].detach() for tensor in td3.critic]
+        actions = td3.actor_forward(td3.actor, observations)[0]
+        values = td3.critic_forward(critic, torch.cat([observations, actions], -1))[0]
+        return torch.autograd.grad(-values.mean(), td3.actor)
+
+    if manual:
+        critic_gradients, actor_gradients = td3.critic_gradients, td3.actor_gradients
+
+    def phase():
+        indices = torch.randint(STORED, (BATCHES * BATCH,))
+        gathered = [tensor[indices] for tensor in data]
+        for index in range(BATCHES):
+            batch = [tensor[index * BATCH:(index + 1) * BATCH] for tensor in gathered]
+            gradients = list(critic_gradients(*batch))
+            with torch.no_grad():  # in-place steps on leaves that may require grad
+                td3.step_adam(td3.critic, gradients)
+            if index % 2 == 1:
+                gradients = list(actor_gradients(batch[0]))
+                with torch.no_grad():
+                    td3.step_adam(td3.actor, gradients)
+                    torch._foreach_lerp_(td3.target_actor + td3.target_critic, td3.actor + td3.critic, TAU)
+
+    return phase
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=16)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    data = transitions(torch.Generator().manual_seed(0))
+    systems = {"tonic_trl": tonic_trl_phase(data), "hand-autograd": hand_phase(data, manual=False),
+               "hand-manual": hand_phase(data, manual=True)}
+    times = {name: [] for name in systems}
+    for phase in systems.values():  # warm-up: allocations and Adam state
+        phase(), phase()
+    for _ in range(args.rounds):
+        for name, phase in systems.items():
+            start = time.perf_counter()
+            phase()
+            times[name].append((time.perf_counter() - start) / BATCHES * 1e3)
+    print(f"threads {args.threads}, {args.rounds} rounds of one update phase ({BATCHES} batches of {BATCH}) each\n")
+    print("| system | ms per batch (min) | (median) | speed vs tonic_trl (min) |\n|---|---|---|---|")
+    for name, values in times.items():
+        print(f"| {name} | {min(values):.2f} | {statistics.median(values):.2f} | "
+              f"{min(times['tonic_trl']) / min(values):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
