@@ -249,18 +249,35 @@ class ManualTD3:
                            beta2=0.999, weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False, grad_scale=None,
                            found_inf=None)
 
-    def critic_gradients(self, observations, actions, rewards, next_observations, terminals):
+    @torch.no_grad()
+    def targets(self, rewards, next_observations, terminals):
         next_actions = self.actor_forward(self.target_actor, next_observations)[0]
         noise = (torch.randn_like(next_actions) * 0.2).clamp(-0.5, 0.5)
         next_actions = (next_actions + noise).clamp(-1, 1)
         next_values = self.critic_forward(self.target_critic, torch.cat([next_observations, next_actions], -1))[0]
-        y = rewards + (1 - terminals) * GAMMA * next_values[..., 0].min(0).values
+        return rewards + (1 - terminals) * GAMMA * next_values[..., 0].min(0).values
+
+    @torch.no_grad()  # in-place steps, also on leaves that require grad (AutogradTD3)
+    def update(self, batch, actor_step):
+        """A critic step on batch = (observations, actions, rewards, next_observations,
+        terminals); with `actor_step`, an actor step and the Polyak update too."""
+        with torch.enable_grad():
+            critic_gradients = self.critic_gradients(*batch)
+        self.step_adam(self.critic, list(critic_gradients))
+        if actor_step:
+            with torch.enable_grad():
+                actor_gradients = self.actor_gradients(batch[0])
+            self.step_adam(self.actor, list(actor_gradients))
+            torch._foreach_lerp_(self.target_actor + self.target_critic, self.actor + self.critic, TAU)
+
+    def critic_gradients(self, observations, actions, rewards, next_observations, terminals):
+        y = self.targets(rewards, next_observations, terminals)
         values, inputs, h1, h2 = self.critic_forward(self.critic, torch.cat([observations, actions], -1))
         outputs_grad = (values[..., 0] - y).mul_(2 / y.shape[0]).unsqueeze(-1)  # of sum_n mean_b (q_n - y)^2
         return self.critic_backward(self.critic, outputs_grad, inputs, h1, h2)
 
     def actor_gradients(self, observations):
-        w1, b1, w2, b2, w3, b3 = self.actor
+        _, _, w2, _, w3, _ = self.actor
         actions, h1, h2 = self.actor_forward(self.actor, observations)
         critic = [tensor[:1] for tensor in self.critic]  # critic 1
         values, inputs, c1, c2 = self.critic_forward(critic, torch.cat([observations, actions], -1))
@@ -281,11 +298,8 @@ def td3_manual_learner(observation_size, action_size):
         action = td3.actor_forward(td3.actor, observation[None])[0][0]
         return (action + 0.1 * torch.randn_like(action)).clamp(-1, 1)
 
-    def update(step, observations, actions, rewards, next_observations, terminals):
-        td3.step_adam(td3.critic, td3.critic_gradients(observations, actions, rewards, next_observations, terminals))
-        if step % 2 == 0:
-            td3.step_adam(td3.actor, td3.actor_gradients(observations))
-            torch._foreach_lerp_(td3.target_actor + td3.target_critic, td3.actor + td3.critic, TAU)
+    def update(step, *batch):
+        td3.update(batch, actor_step=step % 2 == 0)
 
     return act, update
 

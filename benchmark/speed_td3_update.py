@@ -1,15 +1,15 @@
 """TD3 update phases without the env: tonic_trl's against the same maths with less framework,
 in one process, interleaved (A B C A B C ...), so that the host's drifts hit all alike.
 
-    nice -n -5 python benchmark/speed_td3_update.py --threads 2 --rounds 16
+    nice -n -5 python -m benchmark.speed_td3_update --threads 2 --rounds 16
 
 Each system runs Tonic's update phase: 50 batches of 256 drawn from 6,000 stored random
 transitions (HalfCheetah's sizes: 17-d observations, 6-d actions), a critic step per batch,
 an actor step and a Polyak update every second batch.
 - tonic_trl: `agents.TD3()._update_phase()` (modules, TorchRL LossModule, lean Adam; it also
   normalizes observations, which the others skip).
-- hand-autograd: `speed_offpolicy.ManualTD3`'s forward functions on plain tensors, gradients
-  by autograd, the fused Adam kernel called directly.
+- hand-autograd: `AutogradTD3`, `speed_offpolicy.ManualTD3`'s forward functions on plain
+  tensors with gradients by autograd, the fused Adam kernel called directly.
 - hand-manual: `ManualTD3` with its hand-written gradients (no autograd at all).
 Reported: milliseconds per batch (minimum and median over rounds) and each system's speed
 relative to tonic_trl's (from the minima).
@@ -22,7 +22,7 @@ import time
 import torch
 from tensordict import TensorDict
 
-from benchmark.speed_offpolicy import GAMMA, TAU, ManualTD3
+from benchmark.speed_offpolicy import ManualTD3
 
 OBSERVATION_SIZE, ACTION_SIZE, STORED, BATCH, BATCHES = 17, 6, 6000, 256, 50
 
@@ -51,43 +51,34 @@ def tonic_trl_phase(data):
     return agent._update_phase
 
 
-def hand_phase(data, manual):
-    td3 = ManualTD3(OBSERVATION_SIZE, ACTION_SIZE)
-    if not manual:
-        for tensor in td3.actor + td3.critic:
+class AutogradTD3(ManualTD3):
+    """ManualTD3's forward functions, with autograd's gradients instead of its own."""
+
+    def __init__(self, observation_size, action_size):
+        super().__init__(observation_size, action_size)
+        for tensor in self.actor + self.critic:
             tensor.requires_grad_()
 
-    def critic_gradients(observations, actions, rewards, next_observations, terminals):
-        with torch.no_grad():
-            next_actions = td3.actor_forward(td3.target_actor, next_observations)[0]
-            next_actions = (next_actions + (torch.randn_like(next_actions) * 0.2).clamp(-0.5, 0.5)).clamp(-1, 1)
-            next_values = td3.critic_forward(td3.target_critic, torch.cat([next_observations, next_actions], -1))[0]
-            y = rewards + (1 - terminals) * GAMMA * next_values[..., 0].min(0).values
-        values = td3.critic_forward(td3.critic, torch.cat([observations, actions], -1))[0][..., 0]
-        return torch.autograd.grad((values - y).square().mean(-1).sum(), td3.critic)
+    def critic_gradients(self, observations, actions, rewards, next_observations, terminals):
+        y = self.targets(rewards, next_observations, terminals)
+        values = self.critic_forward(self.critic, torch.cat([observations, actions], -1))[0][..., 0]
+        return torch.autograd.grad((values - y).square().mean(-1).sum(), self.critic)
 
-    def actor_gradients(observations):
-        critic = [tensor[:1].detach() for tensor in td3.critic]
-        actions = td3.actor_forward(td3.actor, observations)[0]
-        values = td3.critic_forward(critic, torch.cat([observations, actions], -1))[0]
-        return torch.autograd.grad(-values.mean(), td3.actor)
+    def actor_gradients(self, observations):
+        critic = [tensor[:1].detach() for tensor in self.critic]  # critic 1
+        actions = self.actor_forward(self.actor, observations)[0]
+        values = self.critic_forward(critic, torch.cat([observations, actions], -1))[0]
+        return torch.autograd.grad(-values.mean(), self.actor)
 
-    if manual:
-        critic_gradients, actor_gradients = td3.critic_gradients, td3.actor_gradients
+
+def hand_phase(data, td3_class):
+    td3 = td3_class(OBSERVATION_SIZE, ACTION_SIZE)
 
     def phase():
         indices = torch.randint(STORED, (BATCHES * BATCH,))
         gathered = [tensor[indices] for tensor in data]
         for index in range(BATCHES):
-            batch = [tensor[index * BATCH:(index + 1) * BATCH] for tensor in gathered]
-            gradients = list(critic_gradients(*batch))
-            with torch.no_grad():  # in-place steps on leaves that may require grad
-                td3.step_adam(td3.critic, gradients)
-            if index % 2 == 1:
-                gradients = list(actor_gradients(batch[0]))
-                with torch.no_grad():
-                    td3.step_adam(td3.actor, gradients)
-                    torch._foreach_lerp_(td3.target_actor + td3.target_critic, td3.actor + td3.critic, TAU)
+            td3.update([tensor[index * BATCH:(index + 1) * BATCH] for tensor in gathered], actor_step=index % 2 == 1)
 
     return phase
 
@@ -100,8 +91,8 @@ def main():
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     data = transitions(torch.Generator().manual_seed(0))
-    systems = {"tonic_trl": tonic_trl_phase(data), "hand-autograd": hand_phase(data, manual=False),
-               "hand-manual": hand_phase(data, manual=True)}
+    systems = {"tonic_trl": tonic_trl_phase(data), "hand-autograd": hand_phase(data, AutogradTD3),
+               "hand-manual": hand_phase(data, ManualTD3)}
     times = {name: [] for name in systems}
     for phase in systems.values():  # warm-up: allocations and Adam state
         phase(), phase()
