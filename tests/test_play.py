@@ -8,6 +8,7 @@ Runs are trained once per module in a temporary folder, through `tonic_trl.train
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -342,18 +343,53 @@ def test_module_records_headless_by_default(runs, tmp_path):
     assert len(episodes(result.stdout)) == 1 and count_mp4_frames(video) == 51
 
 
+def _assert_renderer_advice(result, video):
+    """Exit code 2, and stderr ends in the one error line (after at most the 'Loaded' line)."""
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr
+    assert len(lines) <= 2 and all(line.startswith("Loaded ") for line in lines[:-1]), result.stderr
+    for fragment in ("Error: ", "MUJOCO_GL=osmesa", "MUJOCO_GL=egl", "libegl1", "libosmesa6"):
+        assert fragment in lines[-1]
+    assert not video.exists()
+
+
+def _play_video(runs, video, **env):
+    return subprocess.run([sys.executable, "-m", "tonic_trl.play", "--path", runs["cartpole"],
+                           "--video", str(video)], env=_child_env(**env), capture_output=True, text=True,
+                          timeout=120)
+
+
 def test_module_without_a_renderer_says_what_to_install(runs, tmp_path):
-    """MUJOCO_GL=osmesa where OSMesa is missing (as on the CI image): one clear line."""
+    """MUJOCO_GL=osmesa where OSMesa is missing: one clear line."""
     video = tmp_path / "cartpole.mp4"
-    result = subprocess.run([sys.executable, "-m", "tonic_trl.play", "--path", runs["cartpole"],
-                             "--video", str(video)], env=_child_env(MUJOCO_GL="osmesa"),
-                            capture_output=True, text=True, timeout=120)
+    result = _play_video(runs, video, MUJOCO_GL="osmesa")
     if result.returncode == 0:  # OSMesa is installed here: then the fallback records
         assert count_mp4_frames(video) == 51
         return
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
-    for fragment in ("Error: ", "MUJOCO_GL=osmesa", "MUJOCO_GL=egl", "libegl1", "libosmesa6"):
-        assert fragment in lines[0]
-    assert not video.exists()
+    _assert_renderer_advice(result, video)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler to build the stand-in library")
+def test_renderer_that_fails_to_start_and_to_free_itself(runs, tmp_path):
+    """As on the CI image: PyOpenGL loads an OSMesa that lacks OSMesaCreateContextExt, so the
+    context fails after the checkpoint is loaded, and again in its __del__ (no traceback then)."""
+    source = tmp_path / "osmesa.c"
+    source.write_text("void *OSMesaGetCurrentContext(void) { return 0; }\n"
+                      "unsigned glGetError(void) { return 0; }\n")
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(tmp_path / "libOSMesa.so"), str(source)], check=True)
+    video = tmp_path / "cartpole.mp4"
+    result = _play_video(runs, video, MUJOCO_GL="osmesa", LD_LIBRARY_PATH=str(tmp_path))
+    assert "OSMesaCreateContextExt" in result.stderr, result.stderr  # the stand-in was loaded
+    _assert_renderer_advice(result, video)
+
+
+def test_quiet_renderer_cleanup_drops_only_opengl_errors():
+    code = ("import sys; from tonic_trl.play import quiet_renderer_cleanup; quiet_renderer_cleanup()\n"
+            "from OpenGL.error import NullFunctionError\n"
+            "class Context:\n    def __del__(self): raise NullFunctionError('OSMesaDestroyContext')\n"
+            "class Other:\n    def __del__(self): raise ValueError('a real bug')\n"
+            "Context(); Other()\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "a real bug" in result.stderr and "OSMesaDestroyContext" not in result.stderr

@@ -86,10 +86,25 @@ def parser():
     return parser
 
 
+def quiet_renderer_cleanup():
+    """Drops the errors an OpenGL context raises in `__del__` when it fails to free itself, as
+    dm_control's does after failing to start (e.g. OSMesa missing): unraisable, they would print
+    a traceback after the one-line error. Other unraisable errors still print."""
+    report = sys.unraisablehook
+
+    def hook(unraisable):
+        if not type(unraisable.exc_value).__module__.startswith("OpenGL"):
+            report(unraisable)
+
+    sys.unraisablehook = hook
+
+
 def main(argv=None):
     args = parser().parse_args(argv)
     display = has_display()
     renderer = True
+    if args.video:
+        quiet_renderer_cleanup()  # kept to the end: the failed context may be freed at exit
     if not display:
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame (classic control) draws without one
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
