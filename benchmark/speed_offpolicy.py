@@ -31,6 +31,8 @@ Systems:
   lerp): an estimate of the fastest eager PyTorch TD3 on a CPU.
 - tonic_default (td3): tonic_trl's TD3 with Tonic's own batch of 100; not the same FLOPs,
   reported for reference.
+- tonic_trl-no-normalizer (td3): tonic_trl's TD3 without its observation normalizer, the
+  same maths as SB3's and the hand loops'.
 """
 
 import argparse
@@ -69,7 +71,23 @@ class Clock:
         return {"wall": steps / (end_wall - start_wall), "cpu": steps / (end_cpu - start_cpu)}
 
 
-def tonic_trl_system(algorithm, batch_size=BATCH):
+def td3_model(normalize=True, hidden=256):
+    """`agents.TD3`'s default model, with hidden layers of `hidden` units and, unless
+    `normalize`, no observation normalizer (SB3 and the hand loops have none)."""
+    from tonic_trl import normalizers
+    from tonic_trl.agents import ddpg
+
+    def model(observation_size, action_size):
+        normalizer = normalizers.MeanStd(shape=observation_size) if normalize else None
+        sizes = (hidden, hidden)
+        return dict(actor=ddpg.actor(observation_size, action_size, normalizer, sizes=sizes),
+                    critics=[ddpg.critic(observation_size, action_size, normalizer, sizes=sizes) for _ in range(2)],
+                    normalizer=normalizer)
+
+    return model
+
+
+def tonic_trl_system(algorithm, batch_size=BATCH, normalize=True):
     from tonic_trl import Trainer, agents, explorations, replays, seeding
     from tonic_trl.envs import Gym
 
@@ -77,7 +95,8 @@ def tonic_trl_system(algorithm, batch_size=BATCH):
     env.set_seed(0)
     replay = replays.Buffer(size=SIZE, batch_size=batch_size, steps_before_batches=WARMUP, checkpoint=False)
     if algorithm == "td3":
-        agent = agents.TD3(replay=replay, exploration=explorations.NormalActionNoise(start_steps=WARMUP))
+        agent = agents.TD3(model=td3_model(normalize), replay=replay,
+                           exploration=explorations.NormalActionNoise(start_steps=WARMUP))
     else:
         agent = agents.SAC(replay=replay, exploration=explorations.NoActionNoise(start_steps=WARMUP))
     torch.manual_seed(0)
@@ -124,8 +143,9 @@ def sb3_system(algorithm):
 # Hand-written pure torch
 
 
-def mlp(in_size, out_size):
-    return nn.Sequential(nn.Linear(in_size, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, out_size))
+def mlp(in_size, out_size, hidden=256):
+    return nn.Sequential(nn.Linear(in_size, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, out_size))
 
 
 class TwoCritics(nn.Module):
@@ -205,8 +225,9 @@ class ManualTD3:
     fused Adam kernel called directly, one foreach lerp for the targets. The same maths
     as td3_learner; an estimate of the fastest eager PyTorch TD3 update on a CPU."""
 
-    def __init__(self, observation_size, action_size):
-        actor, critics = mlp(observation_size, action_size), [mlp(observation_size + action_size, 1) for _ in range(2)]
+    def __init__(self, observation_size, action_size, hidden=256):
+        actor = mlp(observation_size, action_size, hidden)
+        critics = [mlp(observation_size + action_size, 1, hidden) for _ in range(2)]
         self.actor = [tensor.detach().clone() for layer in actor[::2] for tensor in (layer.weight.t(), layer.bias)]
         self.critic = [torch.stack([tensor(critic[index]) for critic in critics]).clone() for index in (0, 2, 4)
                        for tensor in (lambda layer: layer.weight.detach().t(), lambda layer: layer.bias.detach()[None])]
@@ -374,7 +395,8 @@ def hand_system(learner):
 SYSTEMS = {
     "td3": {"tonic_trl": lambda: tonic_trl_system("td3"), "sb3": lambda: sb3_system("td3"),
             "hand": lambda: hand_system(td3_learner),
-            "hand-manual": lambda: hand_system(td3_manual_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100)},
+            "hand-manual": lambda: hand_system(td3_manual_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100),
+            "tonic_trl-no-normalizer": lambda: tonic_trl_system("td3", normalize=False)},
     "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
             "hand": lambda: hand_system(sac_learner),
             "hand-fused": lambda: hand_system(functools.partial(sac_learner, fused=True))},

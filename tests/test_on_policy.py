@@ -443,29 +443,44 @@ def test_ppo_exact_resume():
     assert final[0]["agent"]["model"]["observation_normalizer.count"] == 2000
 
 
-def test_normalizer_reuses_its_last_result_only_while_nothing_changed():
+def test_normalizer_cache_serves_whole_rows_only_while_nothing_changed():
     from tonic_trl.normalizers import MeanStd
+    torch.manual_seed(0)
     normalizer = MeanStd(shape=3, clip=5)
     normalizer.record(torch.randn(50, 3, dtype=torch.float64) * 3 + 1)
     normalizer.update()
-    values = torch.randn(4, 3)
+    storage = torch.randn(10, 4, 3) * 4  # a phase [6, 4] is rows 2..7 of it
+    phase = storage[2:8]
 
     def reference(inputs):
         return ((inputs - normalizer.mean) / normalizer.std).clamp(-5, 5)
 
-    first = normalizer(values)
-    assert normalizer(values) is first and torch.equal(first, reference(values))
-    assert normalizer(values.clone()) is not first  # another tensor
-    values.mul_(2)  # the input changed in place
-    assert torch.equal(normalizer(values), reference(values))
-    normalizer.record(torch.randn(50, 3, dtype=torch.float64))
-    normalizer.update()  # new statistics
-    assert torch.equal(normalizer(values), reference(values))
-    state = {key: value + 1 if key in ("mean", "std") else value for key, value in normalizer.state_dict().items()}
-    normalizer.load_state_dict(state)
-    assert torch.equal(normalizer(values), reference(values))
-    output = normalizer(values)
-    output.add_(1)  # a caller changed the output in place
-    assert torch.equal(normalizer(values), reference(values))
+    def served(values):  # from the cache: a view of its normalization, not a new tensor
+        output = normalizer(values)
+        assert torch.equal(output, reference(values))
+        return output._base is normalizer._cached[0].normalized
+
+    normalizer.cache(phase)
+    batches = phase.unbind(0)
+    assert all(served(batch) for batch in batches) and served(phase) and served(phase[1:3].reshape(8, 3))
+    assert not served(storage[0]) and not served(storage[9])  # outside the cached rows
+    assert not served(phase.reshape(-1)[1:4])  # not a whole row: its entries have other columns
+    assert not served(batches[0].clone()) and not served(phase[:, 1])  # another tensor; not contiguous
+    observation = batches[1].clone().requires_grad_()  # differentiable: normalized, not cached
+    gradient, = torch.autograd.grad(normalizer(observation).sum(), observation)
+    assert torch.equal(gradient, torch.autograd.grad(reference(observation).sum(), observation)[0])
     with torch.inference_mode():
-        assert torch.equal(normalizer(values), reference(values))
+        assert served(batches[2])
+    normalizer(batches[3]).add_(1)  # a caller changed an output in place
+    assert not served(batches[3])
+    normalizer.cache(phase)
+    phase.mul_(2)  # the input changed in place
+    assert not served(batches[0])
+    normalizer.cache(phase)
+    state = {key: value + 1 if key in ("mean", "std") else value for key, value in normalizer.state_dict().items()}
+    normalizer.load_state_dict(state)  # new statistics, in place
+    assert not served(batches[0])
+    normalizer.cache(phase)
+    normalizer.record(torch.randn(50, 3, dtype=torch.float64))
+    normalizer.update()  # new statistics; the cache is dropped
+    assert normalizer._cached == () and torch.equal(normalizer(batches[0]), reference(batches[0]))

@@ -14,14 +14,14 @@ def default_model(observation_size, action_size):
                 critics=[critic(observation_size, action_size, normalizer)], normalizer=normalizer)
 
 
-def actor(observation_size, action_size, normalizer):
-    return models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, (256, 256), nn.ReLU),
-                          models.DeterministicPolicyHead(256, action_size))
+def actor(observation_size, action_size, normalizer, sizes=(256, 256)):
+    return models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, sizes, nn.ReLU),
+                          models.DeterministicPolicyHead(sizes[-1], action_size))
 
 
-def critic(observation_size, action_size, normalizer, head=models.ValueHead):
+def critic(observation_size, action_size, normalizer, head=models.ValueHead, sizes=(256, 256)):
     return models.Network(models.ObservationActionEncoder(normalizer),
-                          models.MLP(observation_size + action_size, (256, 256), nn.ReLU), head(256))
+                          models.MLP(observation_size + action_size, sizes, nn.ReLU), head(sizes[-1]))
 
 
 class DeterministicPolicy(TensorDictModuleBase):
@@ -94,7 +94,10 @@ class DDPG(Agent):
     def _update_phase(self):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
-        for index, batch in enumerate(self.replay.batches()):
+        phase = self.replay.phase()
+        if self.normalizer is not None:  # fixed during the phase: each batch is a slice of this
+            self.normalizer.cache(phase.get("observation"), phase.get(("next", "observation")))
+        for index, batch in enumerate(phase.unbind(0)):
             infos = {"critic": self._step(self.critic_optimizer, self.loss.critic_loss(batch))}
             if (index + 1) % self.delay_steps == 0:
                 infos["actor"] = self._step(self.actor_optimizer, self.loss.actor_loss(batch))

@@ -130,14 +130,19 @@ class Buffer:
                           batch_size=window.shape)
 
     # Sampling.
-    def batches(self):
-        """`batch_iterations` TensorDicts of `batch_size` transitions, drawn uniformly with
-        replacement from the stored ones (Tonic's flat index: row = i // W, worker = i % W)."""
+    def phase(self):
+        """An update phase's batches, [batch_iterations, batch_size], drawn in one gather,
+        uniformly with replacement from the stored transitions (Tonic's flat index: row =
+        i // W, worker = i % W)."""
         if self._flat is None:  # a view of the storage's tensors, [rows * W]
             self._flat = self.storage._storage.view(-1)
         indices = torch.randint(self.size * self.workers, (self.batch_iterations * self.batch_size,),
                                 generator=self.generator)
-        return self._flat[indices].view(self.batch_iterations, self.batch_size).unbind(0)
+        return self._flat[indices].view(self.batch_iterations, self.batch_size)
+
+    def batches(self):
+        """The `batch_iterations` TensorDicts of `batch_size` transitions of a `phase()`."""
+        return self.phase().unbind(0)
 
     # Checkpoints.
     def state_dict(self):
