@@ -13,7 +13,8 @@ from torch import nn
 class MeanStd(nn.Module):
     """(x - mean) / std with std >= `min_std`; everything, counts included, lives in buffers.
 
-    Accumulators are float64 (Tonic's were float32), so long runs don't lose precision."""
+    Accumulators are float64 (Tonic's were float32), so long runs don't lose precision.
+    `cache()` lets an update phase normalize all its batches' observations at once."""
 
     def __init__(self, mean=0.0, std=1.0, clip=None, shape=None, min_std=1e-2):
         super().__init__()
@@ -86,7 +87,7 @@ class MeanStd(nn.Module):
 
 
 class _Cached:
-    """A tensor and its normalization, valid while neither nor the statistics changed."""
+    """A tensor and its normalization, valid while neither of them nor the statistics changed."""
 
     def __init__(self, tensor, normalized, mean, std):
         self.tensor, self.normalized, self.mean, self.std = tensor, normalized, mean, std
