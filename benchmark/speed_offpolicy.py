@@ -72,19 +72,10 @@ class Clock:
 
 
 def td3_model(normalize=True, hidden=256):
-    """`agents.TD3`'s default model, with hidden layers of `hidden` units and, unless
+    """`agents.TD3`'s default model with hidden layers of `hidden` units and, unless
     `normalize`, no observation normalizer (SB3 and the hand loops have none)."""
-    from tonic_trl import normalizers
-    from tonic_trl.agents import ddpg
-
-    def model(observation_size, action_size):
-        normalizer = normalizers.MeanStd(shape=observation_size) if normalize else None
-        sizes = (hidden, hidden)
-        return dict(actor=ddpg.actor(observation_size, action_size, normalizer, sizes=sizes),
-                    critics=[ddpg.critic(observation_size, action_size, normalizer, sizes=sizes) for _ in range(2)],
-                    normalizer=normalizer)
-
-    return model
+    from tonic_trl.agents import td3
+    return functools.partial(td3.default_model, sizes=(hidden, hidden), normalize=normalize)
 
 
 def tonic_trl_system(algorithm, batch_size=BATCH, normalize=True):
@@ -394,8 +385,8 @@ def hand_system(learner):
 
 SYSTEMS = {
     "td3": {"tonic_trl": lambda: tonic_trl_system("td3"), "sb3": lambda: sb3_system("td3"),
-            "hand": lambda: hand_system(td3_learner),
-            "hand-manual": lambda: hand_system(td3_manual_learner), "tonic_default": lambda: tonic_trl_system("td3", batch_size=100),
+            "hand": lambda: hand_system(td3_learner), "hand-manual": lambda: hand_system(td3_manual_learner),
+            "tonic_default": lambda: tonic_trl_system("td3", batch_size=100),
             "tonic_trl-no-normalizer": lambda: tonic_trl_system("td3", normalize=False)},
     "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
             "hand": lambda: hand_system(sac_learner),

@@ -15,8 +15,8 @@ dispatch and autograd.
 - hand-autograd: `AutogradTD3`, `speed_offpolicy.ManualTD3`'s forward functions on plain
   tensors with gradients by autograd, the fused Adam kernel called directly.
 - hand-manual: `ManualTD3` with its hand-written gradients (no autograd at all).
-Reported: milliseconds per batch (minimum and median over rounds) and each system's speed
-relative to tonic_trl's (from the minima).
+Reported: microseconds per batch (minimum and median over rounds) and each system's speed
+relative to tonic_trl's, from the minima and as the median of the ratios paired per round.
 """
 
 import argparse
@@ -103,7 +103,8 @@ def main():
     sizes = dict(batch=args.batch, hidden=args.hidden)
     systems = {"tonic_trl": tonic_trl_phase(data, **sizes),
                "tonic_trl-no-normalizer": tonic_trl_phase(data, normalize=False, **sizes),
-               "hand-autograd": hand_phase(data, AutogradTD3, **sizes), "hand-manual": hand_phase(data, ManualTD3, **sizes)}
+               "hand-autograd": hand_phase(data, AutogradTD3, **sizes),
+               "hand-manual": hand_phase(data, ManualTD3, **sizes)}
     times = {name: [] for name in systems}
     for phase in systems.values():  # warm-up: allocations and Adam state
         phase(), phase()

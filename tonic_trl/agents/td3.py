@@ -5,10 +5,10 @@ from tonic_trl import losses, normalizers
 from tonic_trl.agents import ddpg
 
 
-def default_model(observation_size, action_size):
-    normalizer = normalizers.MeanStd(shape=observation_size)
-    return dict(actor=ddpg.actor(observation_size, action_size, normalizer),
-                critics=[ddpg.critic(observation_size, action_size, normalizer) for _ in range(2)],
+def default_model(observation_size, action_size, sizes=(256, 256), normalize=True):
+    normalizer = normalizers.MeanStd(shape=observation_size) if normalize else None
+    return dict(actor=ddpg.actor(observation_size, action_size, normalizer, sizes=sizes),
+                critics=[ddpg.critic(observation_size, action_size, normalizer, sizes=sizes) for _ in range(2)],
                 normalizer=normalizer)  # two critics, each with its own initial weights
 
 
