@@ -1,4 +1,6 @@
-"""Replays: `Segment` (on-policy rollouts with lambda-returns) and `Buffer` (off-policy, in-place n-step)."""
+"""Replays: `Segment` (on-policy rollouts with lambda-returns), `Buffer` (off-policy, in-place n-step,
+in a TorchRL replay buffer) and `PrioritizedSampler` (TorchRL's, with torch segment trees)."""
 
 from tonic_trl.replays.segment import Segment  # noqa: E402
 from tonic_trl.replays.buffer import Buffer  # noqa: E402
+from tonic_trl.replays.prioritized import PrioritizedSampler  # noqa: E402

@@ -1,8 +1,10 @@
-"""Tonic's off-policy replay: a ring buffer with in-place n-step returns (Tonic §6.1).
+"""Tonic's off-policy replay: a ring buffer with in-place n-step returns (Tonic §6.1), kept
+in TorchRL's replay machinery: a `TensorDictReplayBuffer` with a `LazyTensorStorage`, a
+`RoundRobinWriter` and a sampler (TorchRL's `RandomSampler` by default).
 
-Transitions live in a TorchRL `LazyTensorStorage` laid out as Tonic's arrays,
-[size // W rows, W workers], time-major. Each collector batch [W, T] is written in one
-`storage.set` (never one step at a time). Stored per transition:
+Tonic's arrays [rows = size // W, W workers] live flat in the storage, in their row-major
+order (transition (row, worker) at index row * W + worker), so one row is W consecutive
+entries and the ring over rows is the writer's ring over entries. Stored per transition:
 
     observation, action, ("next", "observation"), ("next", "reward"), ("next", "discount")
 
@@ -13,40 +15,59 @@ keeps gamma^k and the true final observation, so the critic bootstraps there. Th
 transitions are sampleable with their partial k < n returns, as in Tonic. The discount
 never comes from `done`.
 
-Sampling is uniform with replacement over the size * W stored transitions; one update
-phase gathers all its `batch_iterations` batches at once from the storage.
+Sampling draws flat indices in [0, len(buffer)): uniformly with replacement by default
+(Tonic's flat index, row = i // W, worker = i % W), or from any TorchRL sampler, e.g.
+`Buffer(sampler=replays.PrioritizedSampler(int(1e6), alpha=0.6, beta=0.4))`. Batches
+carry "index" (the storage indices drawn) and, from a prioritized sampler,
+"priority_weight" (the importance weights); `update_priority(batch)` sets the priorities
+of a batch's transitions from its "td_error".
 """
+
+import copy
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, RoundRobinWriter
+from torchrl.data import TensorDictReplayBuffer
+
 
 class Buffer:
     """Tonic's Buffer with its defaults; all sizes count env steps summed over workers.
 
-    Update phases follow Tonic's `ready(steps)`: steps >= steps_before_batches and
+    `size` is the capacity in transitions (Tonic's name), split into `rows = size // W`
+    rows of W workers; `len(buffer)` is the number of transitions stored. Update phases
+    follow Tonic's `ready(steps)`: steps >= steps_before_batches and
     steps - last_phase_steps >= steps_between_batches, each phase drawing
-    `batch_iterations` batches of `batch_size`. With `checkpoint=True` the stored
-    transitions are part of the agent's state (exact resume; about 4 bytes per float of
-    a transition, e.g. 36 B for Pendulum, 168 B for HalfCheetah); with False a resumed
-    run starts from an empty replay.
+    `batch_iterations` batches of `batch_size`. `sampler` is a TorchRL sampler (a copy of
+    it serves each `initialize`); None is uniform with replacement, as Tonic. With
+    `checkpoint=True` the stored transitions are part of the agent's state (exact resume;
+    about 4 bytes per float of a transition, e.g. 36 B for Pendulum, 168 B for
+    HalfCheetah); with False a resumed run starts from an empty replay.
     """
 
     def __init__(self, size=int(1e6), return_steps=1, batch_iterations=50, batch_size=100,
                  discount_factor=0.99, steps_before_batches=int(1e4), steps_between_batches=50,
-                 checkpoint=True):
+                 checkpoint=True, sampler=None):
         self.capacity, self.return_steps = int(size), int(return_steps)
         self.batch_iterations, self.batch_size = int(batch_iterations), int(batch_size)
         self.discount_factor = discount_factor
         self.steps_before_batches, self.steps_between_batches = int(steps_before_batches), int(steps_between_batches)
         self.checkpoint = checkpoint
+        self.sampler = sampler
         self.generator = None
 
     def initialize(self, seed=None):
         self.generator = torch.Generator()
         self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
-        self.storage = self._flat = self._tail = self.workers = self.rows = None
-        self.index = self.size = self.last_steps = 0
+        self.replay_buffer = self._tail = self.workers = self.rows = None
+        self.last_steps = 0
+
+    def __len__(self):
+        return 0 if self.replay_buffer is None else len(self.replay_buffer)
+
+    @property
+    def prioritized(self):
+        return isinstance(self.sampler, PrioritizedSampler)
 
     # Update schedule.
     def ready(self, steps):
@@ -74,26 +95,36 @@ class Buffer:
         if batch.ndim == 1:
             batch = batch.unsqueeze(0)
         workers, steps = batch.shape
-        if self.storage is None:
+        if self.replay_buffer is None:
             self._allocate(workers, steps)
         elif workers != self.workers:
             raise ValueError(f"the replay holds {self.workers} workers, this batch has {workers}")
         raw = self._raw(batch)
         tail = 0 if self._tail is None else self._tail.shape[0]
         window = raw if tail == 0 else torch.cat([self._tail, raw], 0)
-        rows = (torch.arange(-tail, steps) + self.index) % self.rows
-        self.storage.set(rows, self._accumulate(window), set_cursor=False)
+        transitions = self._accumulate(window)
         if self.return_steps > 1:
-            self._tail = window[-min(self.return_steps - 1, self.size + steps):].clone()
-        self.index = (self.index + steps) % self.rows
-        self.size = min(self.size + steps, self.rows)
+            self._tail = window[-min(self.return_steps - 1, len(self) // workers + steps):].clone()
+        index = self.replay_buffer.extend(transitions[tail:].reshape(-1))
+        if tail:  # the newest stored rows, their returns grown by this batch, just before the new ones
+            rewritten = (index[0] - tail * workers + torch.arange(tail * workers)) % (self.rows * workers)
+            self.replay_buffer.writer.write_at(rewritten, transitions[:tail].reshape(-1))
 
     def _allocate(self, workers, steps):
         self.workers, self.rows = workers, self.capacity // workers
         if self.rows < steps + self.return_steps - 1:
             raise ValueError(f"a replay of {self.capacity} transitions is too small for batches of "
                              f"{steps} steps x {workers} workers")
-        self.storage = LazyTensorStorage(self.rows * workers, ndim=2)
+        if self.sampler is None:
+            sampler = RandomSampler()
+        else:
+            capacity = getattr(self.sampler, "max_size", self.rows * workers)
+            if capacity < self.rows * workers:
+                raise ValueError(f"the sampler holds {capacity} transitions, the replay {self.rows * workers}")
+            sampler = copy.deepcopy(self.sampler)
+        self.replay_buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(self.rows * workers), sampler=sampler, writer=RoundRobinWriter(),
+            generator=self.generator)
 
     def _raw(self, batch):
         """One-step transitions, time-major [T, W], and where episodes end."""
@@ -131,28 +162,38 @@ class Buffer:
 
     # Sampling.
     def phase(self):
-        """An update phase's batches, [batch_iterations, batch_size], drawn in one gather,
-        uniformly with replacement from the stored transitions (Tonic's flat index: row =
-        i // W, worker = i % W)."""
-        if self._flat is None:  # a view of the storage's tensors, [rows * W]
-            self._flat = self.storage._storage.view(-1)
-        indices = torch.randint(self.size * self.workers, (self.batch_iterations * self.batch_size,),
-                                generator=self.generator)
-        return self._flat[indices].view(self.batch_iterations, self.batch_size)
+        """An update phase's batches, [batch_iterations, batch_size], drawn in one call to the
+        sampler (uniform: Tonic's draws, in one gather). A prioritized sampler draws them all
+        from the priorities at the start of the phase: use `batches()` to draw each batch
+        after the previous one's `update_priority`, as in the PER paper."""
+        return self.replay_buffer.sample(self.batch_iterations * self.batch_size).view(
+            self.batch_iterations, self.batch_size)
 
     def batches(self):
-        """The `batch_iterations` TensorDicts of `batch_size` transitions of a `phase()`."""
-        return self.phase().unbind(0)
+        """The phase's `batch_iterations` batches of `batch_size`, each drawn when asked (for
+        uniform sampling the same draws as `phase()`)."""
+        for _ in range(self.batch_iterations):
+            yield self.replay_buffer.sample(self.batch_size)
+
+    def update_priority(self, batch):
+        """Sets the priorities of a sampled batch's transitions ("index") from its "td_error"
+        (a non-negative [B] or [B, ...] error, reduced by the sampler's `reduction`); a no-op
+        unless the sampler is prioritized."""
+        if self.prioritized:
+            self.replay_buffer.update_tensordict_priority(batch)
 
     # Checkpoints.
     def state_dict(self):
-        state = {"index": self.index, "size": self.size, "last_steps": self.last_steps,
-                 "workers": self.workers, "generator": self.generator.get_state(), "data": None,
+        state = {"last_steps": self.last_steps, "workers": self.workers, "generator": self.generator.get_state(),
+                 "data": None, "sampler": None, "writer": None,
                  "tail": None if self._tail is None else self._tail.to_dict()}
-        if self.checkpoint and self.storage is not None:
-            data = self.storage._storage
-            # A slice would save the whole preallocated storage: copy only the filled rows.
-            state["data"] = (data if self.size == self.rows else data[:self.size].clone()).to_dict()
+        if self.checkpoint and self.replay_buffer is not None:
+            data = self.replay_buffer[:len(self)]  # the filled rows, as [rows, W]
+            # A view of part of the storage would save all of it: copy unless it is full.
+            full = len(self) == self.rows * self.workers
+            state["data"] = (data if full else data.clone()).reshape(-1, self.workers).to_dict()
+            state["sampler"] = self.replay_buffer.sampler.state_dict()
+            state["writer"] = self.replay_buffer.writer.state_dict()
         return state
 
     def load_state_dict(self, state):
@@ -163,8 +204,10 @@ class Buffer:
             return
         data = TensorDict.from_dict(state["data"], batch_dims=2)
         self._allocate(state["workers"], 1)
-        self.size = state["size"]
-        self.storage.set(torch.arange(self.size), data, set_cursor=False)
-        self.index = state["index"]
+        self.replay_buffer.extend(data.reshape(-1))
+        # (Checkpoints written before the TorchRL writer hold the ring's next row as "index".)
+        self.replay_buffer.writer.load_state_dict(state.get("writer") or {"_cursor": state["index"] * self.workers})
+        if state.get("sampler") is not None:
+            self.replay_buffer.sampler.load_state_dict(state["sampler"])
         if state["tail"] is not None:
             self._tail = TensorDict.from_dict(state["tail"], batch_dims=2)
