@@ -1,7 +1,8 @@
 """Tests of the off-policy deterministic agents and their parts (the Buffer's are in
 test_replay.py): explorations, the twin-critic Ensemble, the DDPG/TD3/D4PG/TD4 losses
 (targets by hand, the categorical projection, TD4's lower-mean target), TD3's delay, smoke
-runs through `tonic_trl.train.main`, same-seed logs, exact resume, and TD4Loss on plain TorchRL modules without the Trainer."""
+runs through `tonic_trl.train.main`, same-seed logs, exact resume, and TD4Loss on plain
+TorchRL modules without the Trainer."""
 
 import copy
 import os

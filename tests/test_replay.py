@@ -172,3 +172,148 @@ def test_buffer_state_round_trip_and_without_data():
     empty = Buffer(size=100, return_steps=3, checkpoint=False)
     empty.load_state_dict(light.state_dict())
     assert empty.replay_buffer is None and len(empty) == 0
+
+
+def test_uniform_sampling_is_tonics_flat_draw_through_torchrls_sampler():
+    buffer = Buffer(size=100, batch_iterations=3, batch_size=7)
+    buffer.initialize(5)
+    buffer.extend(hand_example())
+    generator = torch.Generator().manual_seed(5)
+    expected = torch.randint(16, (21,), generator=generator)  # Tonic: one flat index per sample, 8 rows x 2
+    phase = buffer.phase()
+    assert phase.shape == (3, 7) and "priority_weight" not in phase.keys()
+    assert torch.equal(phase["index"].reshape(-1), expected)
+    flat = stored(buffer).reshape(-1)  # row-major: flat index = row * W + worker
+    assert (phase.exclude("index").reshape(-1) == flat[expected]).all()
+    assert torch.equal(phase["observation"][..., 0].reshape(-1), (expected // 2).float())
+    again = Buffer(size=100, batch_iterations=3, batch_size=7)
+    again.initialize(5)
+    again.extend(hand_example())
+    assert (torch.stack(list(again.batches())) == phase).all()  # batch by batch: the same draws
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        buffer.update_priority(phase[0].set("td_error", torch.ones(7)))  # uniform: a no-op
+
+
+# ---------------------------------------------------------------------------
+# Prioritized sampling
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_segment_trees_equal_brute_force(dtype):
+    generator = torch.Generator().manual_seed(0)
+    size = 37  # not a power of two: the trees pad to 64 leaves
+    sums, mins = SumTree(size, dtype), MinTree(size, dtype)
+    leaves = torch.zeros(size, dtype=dtype)
+    minimum = torch.full((size,), float("inf"), dtype=dtype)
+    for _ in range(20):  # batches with repeated indices: the last value wins
+        index = torch.randint(size, (12,), generator=generator)
+        value = torch.randint(1, 9, (12,), generator=generator).to(dtype)  # small integers: exact sums
+        sums[index], mins[index] = value, value
+        for i, v in zip(index.tolist(), value.tolist()):
+            leaves[i], minimum[i] = v, v
+    assert torch.equal(sums[torch.arange(size)], leaves) and mins[3] == minimum[3].item()
+    for start, end in [(0, size), (0, 20), (5, 6), (3, 30), (17, 37)]:
+        assert sums.query(start, end) == leaves[start:end].sum().item()
+        assert mins.query(start, end) == minimum[start:end].min().item()
+    mass = torch.rand(500, generator=generator, dtype=dtype) * leaves.sum()
+    mass[:3] = torch.tensor([0.0, leaves[0].item(), leaves.sum().item()], dtype=dtype)  # the bounds
+    # The first index whose prefix sum is not less than the mass; past the total: size.
+    assert torch.equal(sums.scan_lower_bound(mass), torch.searchsorted(leaves.cumsum(0), mass))
+    assert sums.scan_lower_bound(torch.tensor([leaves.sum().item() + 1], dtype=dtype)).item() == size
+    rebuilt = SumTree(size, dtype)
+    rebuilt.load(leaves)
+    assert torch.equal(rebuilt.values, sums.values)
+
+
+def prioritized_buffer(alpha=1.0, beta=0.5, eps=1e-8, **kwargs):
+    buffer = Buffer(size=100, sampler=PrioritizedSampler(100, alpha=alpha, beta=beta, eps=eps), **kwargs)
+    buffer.initialize(0)
+    buffer.extend(hand_example())  # 16 transitions
+    return buffer
+
+
+def set_priorities(buffer, td_error):
+    """Gives every stored transition i the priority td_error[i], through a sampled-like batch."""
+    batch_ = TensorDict({"index": torch.arange(len(td_error)), "td_error": td_error}, batch_size=[len(td_error)])
+    buffer.update_priority(batch_)
+
+
+def test_prioritized_sampling_follows_the_priorities_and_its_weights_are_torchrls():
+    alpha, beta, eps = 0.7, 0.4, 1e-8
+    buffer = prioritized_buffer(alpha, beta, eps, batch_iterations=10, batch_size=4000)
+    td_error = torch.arange(16.0) % 4  # priorities 0, 1, 2, 3: index 0, 4, ... only through eps
+    set_priorities(buffer, td_error)
+    phase = buffer.phase()
+    index, weight = phase["index"].reshape(-1), phase["priority_weight"].reshape(-1)
+    p = (td_error.double() + eps) ** alpha
+    frequency = torch.bincount(index, minlength=16).double() / index.numel()
+    assert (frequency - p / p.sum()).abs().max() < 0.01 and frequency[::4].sum() == 0
+    # TorchRL's importance weights: (N P(i))^-beta / max_j (N P(j))^-beta = (p_i / min_j p_j)^-beta.
+    assert torch.allclose(weight.double(), (p[index] / p.min()) ** -beta, rtol=1e-5)
+    assert (phase.exclude("index", "priority_weight").reshape(-1) == stored(buffer).reshape(-1)[index]).all()
+
+
+def test_update_priority_sets_the_sampled_transitions_priorities_from_their_td_errors():
+    alpha, eps = 0.6, 1e-8
+    buffer = prioritized_buffer(alpha, eps=eps, batch_iterations=2, batch_size=5)
+    trees = buffer.replay_buffer.sampler
+    assert torch.equal(trees._sum_tree[torch.arange(16)], torch.ones(16))  # new: the default priority 1
+    batches = buffer.batches()
+    first = next(batches)
+    td_error = torch.tensor([[0.5], [2.0], [0.1], [4.0], [1.5]])  # [B, 1], as a loss writes it
+    buffer.update_priority(first.set("td_error", td_error))
+    expected = torch.ones(16)
+    for i, error in zip(first["index"].tolist(), td_error[:, 0].tolist()):
+        expected[i] = (error + eps) ** alpha  # a repeated index keeps the last
+    assert torch.allclose(trees._sum_tree[torch.arange(16)], expected)
+    assert trees._min_tree.query(0, 16) == pytest.approx(expected.min().item())
+    second = next(batches)  # drawn after the update, from the new priorities
+    assert torch.allclose(second["priority_weight"], (expected[second["index"]] / expected.min()) ** -0.5)
+    buffer.extend(hand_example()[:, :1])  # new transitions get the largest priority seen so far
+    newest = torch.tensor([16, 17])  # row 8 of 50
+    assert torch.allclose(trees._sum_tree[newest], torch.tensor((4.0 + eps) ** alpha).expand(2))
+
+
+def test_prioritized_buffer_state_round_trip_through_weights_only_load():
+    buffer = prioritized_buffer(batch_iterations=3, batch_size=6, return_steps=3)
+    generator = torch.Generator().manual_seed(1)
+    set_priorities(buffer, torch.rand(16, generator=generator))
+    file = io.BytesIO()
+    torch.save(buffer.state_dict(), file)
+    file.seek(0)
+    restored = Buffer(size=100, return_steps=3, batch_iterations=3, batch_size=6,
+                      sampler=PrioritizedSampler(100, alpha=1.0, beta=0.5))
+    restored.load_state_dict(torch.load(file, weights_only=True))
+    for part in (buffer, restored):
+        part.extend(hand_example()[:, :2])
+    assert (stored(restored) == stored(buffer)).all()
+    for original, copy_ in zip(buffer.batches(), restored.batches()):
+        assert (original == copy_).all()
+        for part, sample in ((buffer, original), (restored, copy_)):
+            part.update_priority(sample.set("td_error", sample["observation"][:, 0]))
+    assert (restored.phase() == buffer.phase()).all()
+
+
+def test_a_sampler_smaller_than_the_replay_is_refused_in_one_line():
+    buffer = Buffer(size=100, sampler=PrioritizedSampler(50, alpha=1.0, beta=0.5))
+    buffer.initialize(0)
+    with pytest.raises(ValueError, match="the sampler holds 50 transitions, the replay 100"):
+        buffer.extend(hand_example())
+
+
+def test_torch_trees_match_torchrls_own_sampler_where_its_extension_loads():
+    stock = pytest.importorskip("torchrl.data").PrioritizedSampler
+    try:
+        reference = stock(100, alpha=0.7, beta=0.4)
+    except RuntimeError as error:  # torch 2.13.0+cpu: torchrl's C++ trees do not load
+        assert "SumSegmentTreeFp32 is not available" in str(error)
+        pytest.skip("torchrl's C++ extension does not load with this torch")
+    ours = PrioritizedSampler(100, alpha=0.7, beta=0.4)
+    generator = torch.Generator().manual_seed(0)
+    index, priority = torch.randint(100, (300,), generator=generator), torch.rand(300, generator=generator)
+    for sampler in (reference, ours):
+        sampler.update_priority(index, priority)
+    mass = torch.rand(1000, generator=generator) * reference._sum_tree.query(0, 100)
+    expected = torch.as_tensor(reference._sum_tree.scan_lower_bound(mass))
+    assert torch.equal(ours._sum_tree.scan_lower_bound(mass), expected)
