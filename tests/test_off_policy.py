@@ -377,7 +377,7 @@ def test_exact_resume_td3_with_its_replay(in_tmp_path):
     assert without_time(read_log(part)) == without_time(read_log(full))
     states = [checkpoint.load(os.path.join(path, "checkpoints", "step_1000.pt")) for path in (full, part)]
     assert states[0]["agent"]["replay"]["data"] is not None  # the replay is saved by default
-    assert states[0]["agent"]["replay"]["size"] == 1000
+    assert states[0]["agent"]["replay"]["data"]["observation"].shape[:2] == (1000, 1)  # [rows, W], filled
     for key in ("agent", "rng", "env"):
         assert_same(states[0][key], states[1][key], key)
 
