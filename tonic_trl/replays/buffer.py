@@ -27,7 +27,7 @@ import copy
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, RoundRobinWriter
+from torchrl.data import LazyTensorStorage, RandomSampler, RoundRobinWriter
 from torchrl.data import TensorDictReplayBuffer
 
 
@@ -64,10 +64,6 @@ class Buffer:
 
     def __len__(self):
         return 0 if self.replay_buffer is None else len(self.replay_buffer)
-
-    @property
-    def prioritized(self):
-        return isinstance(self.sampler, PrioritizedSampler)
 
     # Update schedule.
     def ready(self, steps):
@@ -178,9 +174,8 @@ class Buffer:
     def update_priority(self, batch):
         """Sets the priorities of a sampled batch's transitions ("index") from its "td_error"
         (a non-negative [B] or [B, ...] error, reduced by the sampler's `reduction`); a no-op
-        unless the sampler is prioritized."""
-        if self.prioritized:
-            self.replay_buffer.update_tensordict_priority(batch)
+        unless the sampler is prioritized (TorchRL's `update_tensordict_priority`)."""
+        self.replay_buffer.update_tensordict_priority(batch)
 
     # Checkpoints.
     def state_dict(self):
