@@ -33,6 +33,9 @@ Systems:
   reported for reference.
 - tonic_trl-no-normalizer (td3): tonic_trl's TD3 without its observation normalizer, the
   same maths as SB3's and the hand loops'.
+- tonic_trl-other (with `--other PATH`): the tonic_trl system run from another checkout,
+  e.g. an older commit's (`git worktree add /tmp/520db25 520db25`), for paired before/after
+  ratios.
 """
 
 import argparse
@@ -394,9 +397,12 @@ SYSTEMS = {
 }
 
 
-def measure(algorithm, system, threads):
-    """One system in a fresh process with `threads` threads; returns its rates."""
+def measure(algorithm, system, threads, other=None):
+    """One system in a fresh process with `threads` threads; returns its rates. "tonic_trl-other"
+    is the tonic_trl system with `other` first on PYTHONPATH (e.g. an older checkout)."""
     environment = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    if system == "tonic_trl-other":
+        system, environment["PYTHONPATH"] = "tonic_trl", other
     output = subprocess.run([sys.executable, __file__, "--algorithm", algorithm, "--child", system,
                              "--threads", str(threads)], env=environment, capture_output=True, text=True, check=True)
     return json.loads(output.stdout.strip().splitlines()[-1])
@@ -431,6 +437,7 @@ def main():
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--systems", help="comma-separated, default: all of the algorithm's")
+    parser.add_argument("--other", help="a tonic_trl checkout to run as the system tonic_trl-other")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -438,14 +445,15 @@ def main():
         print(json.dumps(SYSTEMS[args.algorithm][args.child]()))
         return
     systems = args.systems.split(",") if args.systems else list(SYSTEMS[args.algorithm])
-    unknown = [system for system in systems if system not in SYSTEMS[args.algorithm]]
+    known = list(SYSTEMS[args.algorithm]) + (["tonic_trl-other"] if args.other else [])
+    unknown = [system for system in systems if system not in known]
     if unknown:
         parser.error(f"unknown {args.algorithm} system(s) {', '.join(unknown)}; "
-                     f"choose from {', '.join(SYSTEMS[args.algorithm])}")
+                     f"choose from {', '.join(known)}")
     results = {system: [] for system in systems}
     for round_ in range(args.rounds):
         for system in systems:
-            results[system].append(measure(args.algorithm, system, args.threads))
+            results[system].append(measure(args.algorithm, system, args.threads, args.other))
             print(f"round {round_ + 1} {system}: {results[system][-1]['wall']:.1f} steps/s wall-clock, "
                   f"{results[system][-1]['cpu']:.1f} per CPU second", flush=True)
     print()
