@@ -195,8 +195,24 @@ def test_uniform_sampling_is_tonics_flat_draw_through_torchrls_sampler():
         buffer.update_priority(phase[0].set("td_error", torch.ones(7)))  # uniform: a no-op
 
 
+def test_a_checkpoint_from_before_the_torchrl_writer_loads():
+    buffer = Buffer(size=12, return_steps=3)  # 6 rows of 2 workers: the ring wraps
+    buffer.initialize(0)
+    for start, end in ((0, 3), (3, 6), (6, 7)):
+        buffer.extend(hand_example()[:, start:end])
+    state = copy.deepcopy(buffer.state_dict())
+    del state["writer"], state["sampler"]
+    state["index"] = 1  # the old format: the ring's next row (7 rows written, 6 kept)
+    restored = Buffer(size=12, return_steps=3)
+    restored.load_state_dict(state)
+    for part in (buffer, restored):
+        part.extend(hand_example()[:, 7:])
+    assert (stored(restored) == stored(buffer)).all()
+    assert stored(buffer, "observation")[0].tolist() == [6, 7, 2, 3, 4, 5]
+
+
 # ---------------------------------------------------------------------------
-# Prioritized sampling
+# 2. Prioritized sampling
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
