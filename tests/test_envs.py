@@ -16,7 +16,6 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from tonic_trl import seeding
 from tonic_trl.envs import Bullet, ControlSuite, Gym, TimeFeature, distribute
-from tonic_trl.envs.workers import Workers
 
 
 # ---------------------------------------------------------------------------
@@ -264,7 +263,8 @@ def test_control_suite_time_limit_is_truncation(closing):
 
 
 def test_control_suite_own_limit_is_lifted(closing):
-    """Past the suite's 1000 steps the episode goes on (no silent reset), until ours ends it."""
+    """Past the suite's 1000 steps the raw env goes on (no silent reset, no flag): only the
+    Timeouts transform ends episodes, here at 1003."""
     env = ControlSuite("cartpole-balance", max_episode_steps=1003)
     closing(env)
     workers = base_of(env).workers
@@ -273,12 +273,25 @@ def test_control_suite_own_limit_is_lifted(closing):
     env.reset()
     zeros = np.zeros((1, 1), np.float32)
     for step in range(1, 1004):
-        result = workers.step(zeros)  # observations, rewards, terminated, truncated, ...
-        terminated, truncated = result[2], result[3]
-        assert not terminated.any()
-        assert bool(truncated.all()) == (step == 1003)
+        result = workers.step(zeros)  # observations, rewards, terminated, truncated, done
+        assert not result[2].any() and not result[3].any()
     timestep = raw.environment.control_timestep()
     assert raw.environment.physics.data.time == pytest.approx(1003 * timestep)
+
+
+def test_builders_are_wrap_on_the_base_env(closing):
+    from tonic_trl.envs import ActionRescale, TimeFeature, Timeouts, TonicEnv
+    env = Gym("Pendulum-v1", time_feature=True, terminal_timeouts=True)
+    closing(env)
+    assert isinstance(env.base_env, TonicEnv)
+    assert [type(t) for t in env.transform] == [Timeouts, ActionRescale, TimeFeature]
+    assert env.transform[0].max_episode_steps == 200 and env.transform[0].terminal
+    # The base env owns no rule: the env's true bounds, no step count.
+    assert torch.equal(env.base_env.action_spec.space.high, torch.tensor([2.0]))
+    assert "step_count" not in env.base_env.observation_spec.keys()
+    unscaled = Gym("Pendulum-v1", scaled_actions=False)
+    closing(unscaled)
+    assert [type(t) for t in unscaled.transform] == [Timeouts]
 
 
 # ---------------------------------------------------------------------------
@@ -341,43 +354,21 @@ def test_time_feature_with_terminal_timeouts(closing):
 # 4. Action rescaling
 
 
-def test_workers_rescale_and_clip(closing):
+def test_base_env_steps_in_env_units(monkeypatch, closing):
+    """Clip and rescale are ActionRescale's alone: the base env passes actions through."""
+    received = []
+    original = PendulumEnv.step
+    monkeypatch.setattr(PendulumEnv, "step",
+                        lambda self, u: (received.append(float(np.ravel(u)[0])), original(self, u))[1])
     env = Gym("Pendulum-v1")
     closing(env)
-    workers = base_of(env).workers
-    agent = np.array([[-1.0], [1.0], [5.0], [-7.0], [0.0], [0.5], [-0.25]], np.float32)
-    expected = np.array([[-2.0], [2.0], [2.0], [-2.0], [0.0], [1.0], [-0.5]], np.float32)
-    np.testing.assert_array_equal(workers.env_actions(agent), expected)
-
-
-class _Box(gymnasium.Env):
-    """A tiny env with asymmetric action bounds that records the actions it receives."""
-
-    def __init__(self):
-        self.observation_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
-        self.action_space = gymnasium.spaces.Box(np.array([0.0, -3.0], np.float32),
-                                                 np.array([1.0, 5.0], np.float32))
-        self.received = []
-
-    def reset(self, *, seed=None, options=None):
-        return np.zeros(2, np.float32), {}
-
-    def step(self, action):
-        self.received.append(np.array(action))
-        return np.zeros(2, np.float32), 0.0, False, False, {}
-
-
-def test_workers_rescale_asymmetric_bounds():
-    raw = _Box()
-    workers = Workers([raw], max_episode_steps=10)
-    workers.reset()
-    for action in ([-1.0, -1.0], [1.0, 1.0], [0.0, 0.0], [3.0, -9.0]):
-        workers.step(np.array([action], np.float32))
-    np.testing.assert_array_equal(np.array(raw.received),
-                                  [[0.0, -3.0], [1.0, 5.0], [0.5, 1.0], [1.0, -3.0]])
-    unscaled = Workers([_Box()], max_episode_steps=10, scaled_actions=False)
-    np.testing.assert_array_equal(unscaled.env_actions(np.array([[0.7, 4.0]], np.float32)),
-                                  np.array([[0.7, 4.0]], np.float32))
+    env.set_seed(0)
+    base = env.base_env
+    td = base.reset()
+    for action in (1.5, -0.7):
+        td.set("action", torch.tensor([action]))
+        base.step(td)
+    assert received == [1.5, pytest.approx(-0.7)]
 
 
 def test_pendulum_actions_end_to_end(monkeypatch, closing):

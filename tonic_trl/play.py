@@ -419,8 +419,9 @@ class Player:
         self.limit, self.on_frame = episodes, on_frame
         self.output = output or sys.stdout
         base = tonic_env(env)
-        self.max_episode_steps = base.max_episode_steps
-        self.terminal_timeouts = base.options.get("terminal_timeouts", False)
+        timeouts = getattr(env, "timeouts", None)  # the Timeouts transform of a tonic_trl env
+        self.max_episode_steps = timeouts.max_episode_steps if timeouts is not None else None
+        self.terminal_timeouts = timeouts.terminal if timeouts is not None else False
         self.episodes = 0
         self.scores, self.lengths = [], []
         self.global_min, self.global_max = math.inf, -math.inf

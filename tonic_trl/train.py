@@ -26,10 +26,28 @@ class UserError(Exception):
 
 
 def namespace():
+    import torchrl
+    import torchrl.envs
+
     import tonic_trl
     import tonic_trl.agents
     import tonic_trl.envs
-    return {"tonic_trl": tonic_trl, "agents": tonic_trl.agents, "envs": tonic_trl.envs}
+    return {"tonic_trl": tonic_trl, "agents": tonic_trl.agents, "envs": tonic_trl.envs, "torchrl": torchrl}
+
+
+def make_environment(flag, snippet, scope):
+    """Evaluates an env expression; any TorchRL env is adapted for the agents (`envs.for_agents`)."""
+    from torchrl.envs import EnvBase
+
+    from tonic_trl.envs.wrap import for_agents
+    env = evaluate(flag, snippet, scope)
+    if not isinstance(env, EnvBase):
+        raise UserError(f"--{flag} {snippet!r} gave a {type(env).__name__}, not a TorchRL env")
+    try:
+        return for_agents(env)
+    except ValueError as error:
+        env.close()
+        raise UserError(f"--{flag} {snippet!r}: {error}") from None
 
 
 def _describe(error):
@@ -135,9 +153,10 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
     execute("header", header, scope)
     from tonic_trl.envs import distribute
     with contextlib.ExitStack() as cleanup:  # envs, worker processes and wandb close on any exit
-        environment_object = distribute(lambda: evaluate("environment", environment, scope), parallel, sequential)
+        environment_object = distribute(lambda: make_environment("environment", environment, scope),
+                                        parallel, sequential)
         cleanup.callback(environment_object.close)
-        test_environment_object = evaluate("test_environment", test_environment, scope)
+        test_environment_object = make_environment("test_environment", test_environment, scope)
         cleanup.callback(test_environment_object.close)
         agent_object = evaluate("agent", agent, scope)
         from tonic_trl.agents import Agent

@@ -201,7 +201,7 @@ class Trainer:
         with set_exploration_type(self.agent.test_exploration), torch.no_grad():
             for _ in range(self.test_episodes):
                 try:
-                    episode = env.rollout(env.max_episode_steps, policy,
+                    episode = env.rollout(_episode_limit(env), policy,
                                           break_when_any_done=True, auto_reset=True)
                 except FloatingPointError as error:  # a non-finite test action or observation
                     self._fail(f"{error} during the test at step {self.steps}")
@@ -246,6 +246,10 @@ class Trainer:
         if state["trainer"]["scores"] is not None and len(state["trainer"]["scores"]) != self.workers:
             raise checkpoint.CheckpointError(
                 f"the checkpoint has {len(state['trainer']['scores'])} workers, this run {self.workers}")
+        if state.get("env") is None and self.environment is not None:
+            raise checkpoint.CheckpointError(
+                f"exact resume needs env state, and {_describe_env(self.environment)} has no get_state(): "
+                "resume runs on tonic_trl.envs.Gym, Bullet or ControlSuite (or an env with get_state/set_state)")
         self.load_state_dict(state["trainer"])
         self._resume_state = state
 
@@ -257,8 +261,26 @@ class Trainer:
 
 
 def _env_state(env):
+    """The env's `get_state()`, or None where it has none (then a resume is refused)."""
     getter = getattr(env, "get_state", None) if env is not None else None
-    return getter() if getter is not None else None
+    if getter is None:
+        return None
+    try:
+        return getter()
+    except NotImplementedError:
+        return None
+
+
+def _describe_env(env):
+    base = getattr(env, "base_env", env)
+    return f"the env ({type(base).__name__})"
+
+
+def _episode_limit(env):
+    """The step limit of a test episode: the env's `max_episode_steps` (the Timeouts transform's),
+    else a bound that only an env that never ends its episodes reaches."""
+    limit = getattr(env, "max_episode_steps", None)
+    return int(limit) if limit is not None else 10 ** 6
 
 
 def _set_env_state(env, state, continue_episodes):

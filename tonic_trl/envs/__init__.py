@@ -1,8 +1,11 @@
-"""Environments: Tonic's builders as TorchRL envs, plus `distribute` for batched workers."""
+"""Environments: Tonic's builders as TorchRL envs, its rules as TorchRL transforms (`wrap`),
+plus `distribute` for batched workers."""
 
 from tonic_trl.envs.builders import Bullet, ControlSuite, Gym
 from tonic_trl.envs.distributed import distribute
 from tonic_trl.envs.env import TonicEnv
-from tonic_trl.envs.transforms import TimeFeature
+from tonic_trl.envs.transforms import ActionRescale, TimeFeature, Timeouts
+from tonic_trl.envs.wrap import TonicTransformedEnv, wrap
 
-__all__ = ["Gym", "Bullet", "ControlSuite", "distribute", "TonicEnv", "TimeFeature"]
+__all__ = ["Gym", "Bullet", "ControlSuite", "distribute", "wrap", "TonicEnv", "TonicTransformedEnv",
+           "ActionRescale", "Timeouts", "TimeFeature"]

@@ -1,7 +1,7 @@
 """Tonic's environment builders: `Gym`, `Bullet` and `ControlSuite`.
 
-Each returns a TorchRL env (`TonicEnv`, wrapped in a `TransformedEnv` when the
-time feature is on) with Tonic's options:
+Each returns `TransformedEnv(TonicEnv, Compose(...))`, the stack of `envs.wrap` on
+the fast numpy base env, with Tonic's options:
 - `terminal_timeouts=False`: the suite's time limit is removed and reaching
   `max_episode_steps` is a truncation, which agents bootstrap from;
 - `time_feature=False`: append the remaining-time feature (`TimeFeature`);
@@ -17,9 +17,9 @@ import functools
 import gymnasium
 
 from tonic_trl.envs.control_suite import ControlSuiteEnv, check_task, split_name
-from tonic_trl.envs.env import TonicEnv, TonicTransformedEnv
-from tonic_trl.envs.transforms import TimeFeature
+from tonic_trl.envs.env import TonicEnv
 from tonic_trl.envs.workers import Workers
+from tonic_trl.envs.wrap import wrap
 
 
 def _make_gym(name, kwargs):
@@ -62,17 +62,16 @@ def _make_control_suite(domain, task, kwargs):
 
 def build(factory, name, default_limit, terminal_timeouts=False, time_feature=False,
           max_episode_steps="default", scaled_actions=True):
-    """Wraps one raw gymnasium env from `factory` into a tonic_trl env."""
+    """One raw env from `factory` in a `TonicEnv`, with Tonic's stack (`wrap`) on top."""
     raw = factory()
-    limit = default_limit(raw) if max_episode_steps == "default" else max_episode_steps
-    if limit is None:
+    suite_limit = default_limit(raw)
+    if max_episode_steps == "default" and suite_limit is None:
+        raw.close()
         raise ValueError(f"{name} has no default episode length: pass max_episode_steps")
-    options = dict(max_episode_steps=int(limit), terminal_timeouts=terminal_timeouts,
-                   scaled_actions=scaled_actions)
-    env = TonicEnv(Workers([raw], **options), name=name, batched=False, factory=factory, options=options)
-    if time_feature:
-        env = TonicTransformedEnv(env, TimeFeature(env.max_episode_steps))
-    return env
+    base = TonicEnv(Workers([raw]), name=name, batched=False, factory=factory,
+                    default_max_episode_steps=suite_limit)
+    return wrap(base, terminal_timeouts=terminal_timeouts, time_feature=time_feature,
+                max_episode_steps=max_episode_steps, scaled_actions=scaled_actions)
 
 
 def Gym(name, terminal_timeouts=False, time_feature=False, max_episode_steps="default",

@@ -1,14 +1,139 @@
-"""TimeFeature: Tonic's remaining-time observation entry, as a TorchRL transform."""
+"""Tonic's environment rules as TorchRL transforms, each rule in one place.
+
+- `ActionRescale`: the agent acts in [-1, 1]; actions are clipped, then mapped onto the env's bounds.
+- `Timeouts`: counts episode steps; reaching the limit is a truncation (or a termination).
+- `TimeFeature`: appends the remaining time to the observation.
+
+They work on any TorchRL env, batched or not, with partial resets ("_reset").
+"""
 
 import torch
-from torchrl.envs import Transform
+from torchrl.data import Bounded, Unbounded
+from torchrl.envs import StepCounter, Transform
+
+
+class ActionRescale(Transform):
+    """The agent's action in [-1, 1] is clipped to [-1, 1], then mapped affinely onto the
+    bounds of the env's action spec: -1 to `low`, +1 to `high`. The action spec seen by the
+    agent is [-1, 1]; the root "action" keeps the agent's own (unclipped) value."""
+
+    invertible = True
+
+    def __init__(self, action_key="action"):
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
+
+    def _affine(self):
+        """(scale, offset, unit) from the bounds beneath this transform, read once."""
+        affine = self.__dict__.get("_affine_cache")
+        if affine is None:
+            self._record(self.parent.full_action_spec[self.in_keys_inv[0]])
+            affine = self.__dict__["_affine_cache"]
+        return affine
+
+    def _record(self, spec):
+        if not isinstance(spec, Bounded):
+            raise ValueError(f"ActionRescale needs a bounded action spec, not {type(spec).__name__} "
+                             "(use scaled_actions=False)")
+        low, high = spec.space.low.to(spec.dtype), spec.space.high.to(spec.dtype)
+        if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+            raise ValueError("ActionRescale needs finite action bounds (use scaled_actions=False)")
+        unit = bool((low == -1).all() and (high == 1).all())
+        self.__dict__["_affine_cache"] = ((high - low) / 2, (high + low) / 2, unit)
+
+    def _inv_apply_transform(self, action):
+        scale, offset, unit = self._affine()
+        clipped = action.clamp(-1.0, 1.0)
+        return clipped if unit else clipped * scale + offset  # two roundings, as numpy's
+
+    def transform_input_spec(self, input_spec):
+        input_spec = input_spec.clone()
+        key = ("full_action_spec", self.in_keys_inv[0])
+        spec = input_spec[key]
+        self._record(spec)
+        input_spec[key] = Bounded(-1.0, 1.0, shape=spec.shape, dtype=spec.dtype, device=spec.device)
+        return input_spec
+
+    def clone(self):
+        copy = super().clone()
+        copy.__dict__.pop("_affine_cache", None)  # the bounds are read again from its own parent
+        return copy
+
+
+class Timeouts(StepCounter):
+    """TorchRL's `StepCounter` with Tonic's flags: "step_count" counts the steps of the
+    episode; at `max_episode_steps` the step is `truncated` (with `terminal=True`:
+    `terminated`), and `done` is set. A real termination is never also a truncation.
+    The final observation stays in ("next", "observation"). `max_episode_steps=None`
+    only counts.
+
+    `get_state`/`set_state` carry the counts of the episodes in progress, so that a
+    restored env (see `TonicTransformedEnv.set_state`) continues them exactly."""
+
+    def __init__(self, max_episode_steps, terminal=False):
+        limit = None if max_episode_steps is None else int(max_episode_steps)
+        super().__init__(max_steps=limit, truncated_key="truncated", step_count_key="step_count")
+        self.terminal = bool(terminal)
+        self._last = None  # the counts the env's current root holds
+        self._restored = None  # counts to continue at the next full reset
+
+    @property
+    def max_episode_steps(self):
+        return self.max_steps
+
+    def _step(self, tensordict, next_tensordict):
+        count = tensordict.get("step_count") + 1
+        next_tensordict.set("step_count", count)
+        self._last = count
+        if self.max_steps is None:
+            return next_tensordict
+        timeout = count >= self.max_steps
+        truncated = next_tensordict.get("truncated")
+        if not (timeout | truncated).any():  # the usual step: no flag to change
+            return next_tensordict
+        terminated = next_tensordict.get("terminated")
+        if self.terminal:
+            terminated = terminated | timeout
+        truncated = (truncated | timeout) & ~terminated
+        next_tensordict.set("terminated", terminated)
+        next_tensordict.set("truncated", truncated)
+        next_tensordict.set("done", terminated | truncated)
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        shape = tensordict_reset.get("done").shape
+        if reset is None and self._restored is not None:
+            counts = self._restored.reshape(shape).clone()
+        else:
+            previous = tensordict.get("step_count", None) if tensordict is not None else None
+            if previous is None:
+                previous = self._last
+            if reset is None or previous is None or previous.shape != shape:
+                counts = torch.zeros(shape, dtype=torch.int64, device=tensordict_reset.device)
+            else:
+                counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
+        self._restored = None
+        tensordict_reset.set("step_count", counts)
+        self._last = counts
+        return tensordict_reset
+
+    def get_state(self):
+        return None if self._last is None else self._last.tolist()
+
+    def set_state(self, counts):
+        self._restored = None if counts is None else torch.as_tensor(counts, dtype=torch.int64)
+
+    def clone(self):
+        copy = super().clone()
+        copy._last = copy._restored = None
+        return copy
 
 
 class TimeFeature(Transform):
     """Appends `low + (high - low) * t / T` to the observation: -1 at reset, +1 at the last step.
 
-    It reads the "step_count" entry that tonic_trl envs write (or TorchRL's
-    `StepCounter` does), so it works under any batch size."""
+    It reads the "step_count" entry that `Timeouts` (or TorchRL's `StepCounter`) writes,
+    so it goes after it, and works under any batch size."""
 
     def __init__(self, max_episode_steps, low=-1.0, high=1.0, observation_key="observation"):
         super().__init__(in_keys=[observation_key], out_keys=[observation_key])
@@ -32,5 +157,5 @@ class TimeFeature(Transform):
         for key in self.in_keys:
             spec = observation_spec[key]
             shape = (*spec.shape[:-1], spec.shape[-1] + 1)
-            observation_spec[key] = type(spec)(shape=shape, dtype=spec.dtype, device=spec.device)
+            observation_spec[key] = Unbounded(shape=shape, dtype=spec.dtype, device=spec.device)
         return observation_spec

@@ -3,11 +3,10 @@
 `Workers` steps its envs in this process, `ParallelWorkers` spreads groups of
 them over processes. Both speak numpy arrays of shape [W, ...], so that the
 TorchRL layer above builds one TensorDict per step for all workers, whatever
-their number. Tonic's shared tricks happen here, once:
-- actions are clipped to [-1, 1], then mapped onto the true bounds;
-- episode lengths are counted here, and reaching `max_episode_steps` is a
-  truncation (or a termination with `terminal_timeouts=True`);
-- a finished worker is reset at once, after its final observation is returned.
+their number. The core owns no rule: actions arrive in the env's units (see
+`transforms.ActionRescale`), and episode lengths and time limits are the
+`transforms.Timeouts` transform's. It only steps, resets and reports the
+suite's own flags.
 """
 
 import multiprocessing
@@ -21,23 +20,15 @@ from tonic_trl.seeding import plain
 class Workers:
     """Envs stepped one after the other in this process."""
 
-    def __init__(self, envs, max_episode_steps, terminal_timeouts=False, scaled_actions=True):
+    def __init__(self, envs):
         self.envs = list(envs)
-        self.max_episode_steps = int(max_episode_steps)
-        self.terminal_timeouts = terminal_timeouts
-        self.scaled_actions = scaled_actions
         space = self.envs[0].action_space
         self.action_low = space.low.astype(np.float32)
         self.action_high = space.high.astype(np.float32)
-        self._action_scale = (self.action_high - self.action_low) / 2
-        self._action_bias = (self.action_high + self.action_low) / 2
-        self._unit_bounds = bool((self.action_low == -1).all() and (self.action_high == 1).all())
         self.observation_size = int(np.prod(self.envs[0].observation_space.shape))
         self.action_size = int(np.prod(space.shape))
-        count = len(self.envs)
-        self.lengths = np.zeros((count, 1), np.int64)
-        self.observations = np.zeros((count, self.observation_size), np.float32)
-        self.seeds = [None] * count
+        self.observations = np.zeros((len(self.envs), self.observation_size), np.float32)
+        self.seeds = [None] * len(self.envs)
 
     def __len__(self):
         return len(self.envs)
@@ -51,81 +42,54 @@ class Workers:
     # Arrays handed out are never written to afterwards (reset and step make new ones),
     # so tensors built on them without a copy stay valid.
     def current(self):
-        """The observations to act on next, and the episode lengths so far."""
-        return self.observations, self.lengths
+        """The observations to act on next."""
+        return self.observations
 
     def reset(self, mask=None):
         """Resets the envs where `mask` is set (all if None); returns all current observations."""
-        self.observations, self.lengths = self.observations.copy(), self.lengths.copy()
+        self.observations = self.observations.copy()
         for index, env in enumerate(self.envs):
             if mask is None or mask[index]:
                 observation, _ = env.reset(seed=self.seeds[index])
                 self.seeds[index] = None
                 self.observations[index] = np.ravel(observation)
-                self.lengths[index] = 0
-        return self.current()
+        return self.observations
 
-    def env_actions(self, actions):
-        if not self.scaled_actions:
-            return actions
-        if self._unit_bounds:  # already [-1, 1]: only the clip is left to do
-            return actions.clip(-1.0, 1.0)
-        return self._action_bias + self._action_scale * actions.clip(-1.0, 1.0)
-
-    def step(self, actions, auto_reset=False):
-        """Steps every env. Returns next observations [W, O], then rewards, terminations,
-        truncations, dones and episode lengths, each [W, 1]; with `auto_reset`, also the
-        observations to act on next (resets applied) and their lengths."""
-        actions = self.env_actions(np.asarray(actions, np.float32).reshape(len(self.envs), -1))
+    def step(self, actions):
+        """Steps every env with `actions` [W, A] in env units. Returns next observations
+        [W, O], then rewards, terminations, truncations and dones, each [W, 1]."""
+        actions = np.asarray(actions, np.float32).reshape(len(self.envs), -1)
         result = self._step_one(actions[0]) if len(self.envs) == 1 else self._step_all(actions)
-        self.observations, self.lengths = result[0], result[5]
-        if auto_reset:
-            done = result[4]
-            if done.any():
-                self.reset(done[:, 0])
-            result += self.current()
+        self.observations = result[0]
         return result
 
     def _step_all(self, actions):
         outputs = [env.step(action) for env, action in zip(self.envs, actions)]
         observations = np.array([np.ravel(output[0]) for output in outputs], np.float32)
         rewards = np.array([[output[1]] for output in outputs], np.float32)
-        terminated = np.array([[output[2]] for output in outputs], bool)
-        truncated = np.array([[output[3]] for output in outputs], bool)
-        lengths = self.lengths + 1
-        timeouts = lengths >= self.max_episode_steps
-        if self.terminal_timeouts:
-            terminated |= timeouts
-        truncated = (truncated | timeouts) & ~terminated
-        return observations, rewards, terminated, truncated, terminated | truncated, lengths
+        flags = np.array([[[output[2]] for output in outputs], [[output[3]] for output in outputs]], bool)
+        return observations, rewards, flags[0], flags[1], flags[0] | flags[1]
 
     def _step_one(self, action):
-        """`_step_all` for one env, with the flags in Python (a few us less per step)."""
+        """`_step_all` for one env, without the per-worker lists (a few us less per step)."""
         observation, reward, terminated, truncated, _ = self.envs[0].step(action)
-        length = int(self.lengths[0, 0]) + 1
-        timeout = length >= self.max_episode_steps
-        terminated = bool(terminated) or (self.terminal_timeouts and timeout)
-        truncated = (bool(truncated) or timeout) and not terminated
-        flags = np.array([[[terminated]], [[truncated]], [[terminated or truncated]]])
+        flags = np.array([[[terminated]], [[truncated]], [[terminated or truncated]]], bool)
         observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
-        return (observations, np.array([[reward]], np.float32), flags[0], flags[1], flags[2],
-                np.array([[length]], np.int64))
+        return observations, np.array([[reward]], np.float32), flags[0], flags[1], flags[2]
 
     def close(self):
         for env in self.envs:
             env.close()
 
     def get_state(self):
-        """What it takes to continue exactly: counters, observations, and each env's
-        physics and generator, where the env exposes them (see `env_state`)."""
+        """What it takes to continue exactly: the observations, and each env's physics and
+        generator, where the env exposes them (see `env_state`)."""
         return {
-            "lengths": self.lengths.tolist(),
             "observations": self.observations.tolist(),
             "envs": [env_state(env) for env in self.envs],
         }
 
     def set_state(self, state):
-        self.lengths = np.asarray(state["lengths"], np.int64).reshape(-1, 1)
         self.observations = np.asarray(state["observations"], np.float32)
         self.seeds = [None] * len(self.envs)
         for env, env_saved in zip(self.envs, state["envs"]):
@@ -172,8 +136,8 @@ def set_env_state(env, state):
 
 def _serve(connection, payload):
     """A worker process: builds its envs, then answers (method, args) messages."""
-    make_env, count, options = cloudpickle.loads(payload)
-    workers = Workers([make_env() for _ in range(count)], **options)
+    make_env, count = cloudpickle.loads(payload)
+    workers = Workers([make_env() for _ in range(count)])
     while True:
         try:
             method, args = connection.recv()
@@ -196,19 +160,15 @@ class ParallelWorkers:
     The env factory travels with cloudpickle, so lambdas work under the spawn start
     method that torchrl sets."""
 
-    def __init__(self, make_env, groups, per_group, max_episode_steps, terminal_timeouts=False,
-                 scaled_actions=True):
-        options = dict(max_episode_steps=max_episode_steps, terminal_timeouts=terminal_timeouts,
-                       scaled_actions=scaled_actions)
+    def __init__(self, make_env, groups, per_group):
         template = make_env()
-        local = Workers([template], **options)  # reads the spaces in this process
+        local = Workers([template])  # reads the spaces in this process
         self.observation_size, self.action_size = local.observation_size, local.action_size
         self.action_low, self.action_high = local.action_low, local.action_high
-        self.max_episode_steps, self.scaled_actions = local.max_episode_steps, scaled_actions
         template.close()
         self.groups, self.per_group = groups, per_group
         context = multiprocessing.get_context("spawn")
-        payload = cloudpickle.dumps((make_env, per_group, options))
+        payload = cloudpickle.dumps((make_env, per_group))
         self.connections, self.processes = [], []
         for _ in range(groups):
             parent, child = context.Pipe()
@@ -244,16 +204,14 @@ class ParallelWorkers:
 
     def reset(self, mask=None):
         masks = [None] * self.groups if mask is None else self._split(mask)
-        results = self._call("reset", [(m,) for m in masks])
-        return tuple(np.concatenate(parts) for parts in zip(*results))
+        return np.concatenate(self._call("reset", [(m,) for m in masks]))
 
     def current(self):
-        results = self._call("current", [()] * self.groups)
-        return tuple(np.concatenate(parts) for parts in zip(*results))
+        return np.concatenate(self._call("current", [()] * self.groups))
 
-    def step(self, actions, auto_reset=False):
+    def step(self, actions):
         chunks = self._split(np.asarray(actions, np.float32).reshape(len(self), -1))
-        results = self._call("step", [(chunk, auto_reset) for chunk in chunks])
+        results = self._call("step", [(chunk,) for chunk in chunks])
         return tuple(np.concatenate(parts) for parts in zip(*results))
 
     def get_state(self):

@@ -1,0 +1,200 @@
+"""`wrap`: Tonic's transform stack on any TorchRL env, and the `TransformedEnv` that holds it.
+
+The stack, in this order (TorchRL applies action transforms in reverse order):
+1. adapters, only where the env needs them: `CatTensors` of dict observations into
+   "observation", `DoubleToFloat` for float64 observations or actions;
+2. `Timeouts(max_episode_steps, terminal=terminal_timeouts)`;
+3. `ActionRescale()` if `scaled_actions`;
+4. `TimeFeature(max_episode_steps)` if `time_feature`.
+A user's TorchRL transforms go before ours (on the env given to `wrap`) or after
+them (`env.append_transform(...)`).
+"""
+
+import sys
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Composite
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, TransformedEnv
+
+from tonic_trl.envs.env import TonicEnv
+from tonic_trl.envs.transforms import ActionRescale, TimeFeature, Timeouts
+
+_NOT_CARRIED = ("next", "action", "reward")
+
+
+def _set_next(tensordict, next_tensordict):
+    """tensordict["next"] = next_tensordict; on a plain unlocked TensorDict without the
+    checks of `set` (a tenth of its cost), the batch size being the env's by construction."""
+    if type(tensordict) is TensorDict and not tensordict.is_locked:
+        tensordict._set_str("next", next_tensordict, validated=True, inplace=False)
+    else:
+        tensordict.set("next", next_tensordict)
+
+
+class TonicTransformedEnv(TransformedEnv):
+    """A `TransformedEnv` with a lean step over a `TonicEnv`, and the env state of the base
+    plus the transforms' (`get_state`/`set_state`) for exact resumes.
+
+    Over a `TonicEnv` (which always writes all its entries), `step` and
+    `step_and_maybe_reset` skip TorchRL's generic completion and checks, and build the
+    next root in one go (what `step_mdp` gives); resets go through TorchRL's `maybe_reset`.
+    Over any other env, every call is TorchRL's own."""
+
+    @property
+    def timeouts(self):
+        """The `Timeouts` transform of the stack, or None."""
+        transforms = self.transform if isinstance(self.transform, Compose) else [self.transform]
+        return next((t for t in transforms if isinstance(t, Timeouts)), None)
+
+    @property
+    def max_episode_steps(self):
+        timeouts = self.timeouts
+        return None if timeouts is None else timeouts.max_episode_steps
+
+    @property
+    def name(self):
+        base = self.base_env
+        return getattr(base, "name", None) or getattr(base, "env_name", None) or type(base).__name__
+
+    def _lean(self):
+        lean = self.__dict__.get("_lean_keys")
+        if lean is None:
+            if not isinstance(self.base_env, TonicEnv):
+                lean = ()
+            else:  # the entries a root holds: observations (with step_count) and flags
+                lean = tuple(self.observation_spec.keys()) + tuple(self.full_done_spec.keys())
+            self.__dict__["_lean_keys"] = lean
+        return lean
+
+    def _step(self, tensordict):
+        if not self._lean() or "_step" in tensordict.keys():
+            return super()._step(tensordict)
+        inputs = self.transform._inv_call(tensordict.clone(False))
+        return self.transform._step(inputs, self.base_env._step(inputs))
+
+    def step(self, tensordict):
+        if not self._lean() or "_step" in tensordict.keys() or "next" in tensordict.keys():
+            return super().step(tensordict)
+        _set_next(tensordict, self._step(tensordict))
+        return tensordict
+
+    def _step_and_maybe_reset(self, tensordict):
+        keys = self._lean()
+        if not keys or "_step" in tensordict.keys() or "next" in tensordict.keys():
+            return super()._step_and_maybe_reset(tensordict)
+        next_tensordict = self._step(tensordict)
+        _set_next(tensordict, next_tensordict)
+        following = {key: value for key, value in tensordict.items() if key not in _NOT_CARRIED}
+        for key in keys:
+            following[key] = next_tensordict.get(key)
+        following = TensorDict._new_unsafe(following, batch_size=self.batch_size)
+        if next_tensordict.get("done").any():
+            following = self.maybe_reset(following)
+        return tensordict, following
+
+    def get_state(self):
+        """The base env's state and the episode step counts; raises if the base has none."""
+        getter = getattr(self.base_env, "get_state", None)
+        if getter is None:
+            raise NotImplementedError(f"{type(self.base_env).__name__} has no get_state(): exact resume "
+                                      "needs env state (tonic_trl's Gym, Bullet and ControlSuite have it)")
+        timeouts = self.timeouts
+        return {"base": getter(), "step_count": None if timeouts is None else timeouts.get_state()}
+
+    def set_state(self, state, continue_episodes=True):
+        """Restores `get_state()`; with `continue_episodes`, the next `reset()` continues the
+        saved episodes (observations and step counts) instead of starting new ones."""
+        self.base_env.set_state(state["base"], continue_episodes=continue_episodes)
+        timeouts = self.timeouts
+        if timeouts is not None:
+            timeouts.set_state(state["step_count"] if continue_episodes else None)
+
+
+def lift_time_limit(env):
+    """Removes the episode limit that `env`'s suite enforces; returns that limit (None if unknown).
+
+    tonic_trl envs enforce none (their raw envs are built without one). For a GymEnv the
+    gymnasium TimeLimit wrapper is given an unreachable limit, for a DMControlEnv the
+    suite's step limit is lifted."""
+    if isinstance(env, TransformedEnv):
+        return lift_time_limit(env.base_env)
+    if isinstance(env, TonicEnv):
+        return env.default_max_episode_steps
+    raw = vars(env).get("_env")  # GymWrapper's and DMControlWrapper's suite env (no __getattr__ forwarding)
+    limit = None
+    if raw is not None and hasattr(raw, "_step_limit"):  # dm_control's control.Environment
+        if raw._step_limit != float("inf"):
+            limit = int(raw._step_limit)
+        raw._step_limit = float("inf")
+        return limit
+    import gymnasium
+    wrapper = raw
+    while isinstance(wrapper, gymnasium.Wrapper):
+        if isinstance(wrapper, gymnasium.wrappers.TimeLimit):
+            if wrapper._max_episode_steps < sys.maxsize:
+                limit = int(wrapper._max_episode_steps)
+            wrapper._max_episode_steps = sys.maxsize
+        wrapper = wrapper.env
+    return limit
+
+
+def adapters(env):
+    """The TorchRL transforms that give `env` a float32 "observation" and float32 actions."""
+    transforms = []
+    observation_spec = env.observation_spec
+    if "observation" not in observation_spec.keys():
+        keys = [key for key, spec in observation_spec.items(True, True)
+                if not isinstance(spec, Composite) and spec.dtype.is_floating_point]
+        transforms.append(CatTensors(in_keys=keys, out_key="observation", del_keys=True))
+    observation_double = any(spec.dtype == torch.float64
+                             for spec in observation_spec.values(True, True))
+    action_double = env.action_spec.dtype == torch.float64
+    if observation_double or action_double:
+        transforms.append(DoubleToFloat(in_keys=["observation"] if observation_double else [],
+                                        in_keys_inv=["action"] if action_double else []))
+    return transforms
+
+
+def wrap(env, terminal_timeouts=False, time_feature=False, max_episode_steps="default",
+         scaled_actions=True):
+    """Tonic's stack on any TorchRL env (see the module docstring for the order).
+
+    `max_episode_steps="default"` takes the suite's own limit, which is then lifted so
+    that only `Timeouts` ends episodes on time; an int overrides it; None keeps the env's
+    own episode ends (then `Timeouts` only counts). Returns a `TonicTransformedEnv`."""
+    suite_limit = lift_time_limit(env)
+    limit = suite_limit if max_episode_steps == "default" else max_episode_steps
+    if time_feature and limit is None:
+        raise ValueError(f"time_feature needs an episode length: {type(env).__name__} has no known "
+                         "limit, pass max_episode_steps")
+    transforms = adapters(env)
+    transforms.append(Timeouts(limit, terminal=terminal_timeouts))
+    if scaled_actions:
+        transforms.append(ActionRescale())
+    if time_feature:
+        transforms.append(TimeFeature(limit))
+    return TonicTransformedEnv(env, Compose(*transforms))
+
+
+def for_agents(env):
+    """`env` as tonic_trl's agents need it: a float32 "observation" and actions in [-1, 1].
+
+    A tonic_trl env (one with `ActionRescale`) is returned as is. Any other TorchRL env
+    gets only the adapters and `ActionRescale`, so that its own episode ends stay; its
+    action spec must be bounded."""
+    transforms = env.transform if isinstance(env, TransformedEnv) else []
+    if any(isinstance(t, ActionRescale) for t in (transforms if isinstance(transforms, Compose)
+                                                   else [transforms])):
+        return env
+    needed = adapters(env)
+    spec = env.action_spec
+    unit = getattr(spec, "space", None) is not None and hasattr(spec.space, "low") and bool(
+        (spec.space.low == -1).all() and (spec.space.high == 1).all())
+    if not unit:
+        needed.append(ActionRescale())
+    if not needed:
+        return env
+    adapted = TonicTransformedEnv(env, Compose(*needed))
+    adapted.action_spec  # noqa: B018  (raises now, with ActionRescale's message, if unbounded)
+    return adapted
