@@ -58,6 +58,14 @@ def torchrl_gymenv():
                                        ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0)))
 
 
+def wrapped_gymenv():
+    """Our transforms on TorchRL's GymEnv."""
+    from torchrl.envs import GymEnv
+
+    from tonic_trl.envs import wrap
+    return wrap(GymEnv("HalfCheetah-v5"))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000)
@@ -69,6 +77,7 @@ def main():
         "tonic_trl Gym, 1 worker": tonic_trl_env,
         "tonic_trl distribute(sequential=8)": tonic_trl_sequential,
         "torchrl GymEnv + transforms": torchrl_gymenv,
+        "tonic_trl wrap(GymEnv)": wrapped_gymenv,
     }
     envs = {name: build() for name, build in builders.items()}
     rates = {name: [] for name in ["raw gymnasium", *builders]}
@@ -77,11 +86,12 @@ def main():
         for name, env in envs.items():
             rates[name].append(torchrl_loop(env, arguments.steps, actions))
     baseline = rates["raw gymnasium"]
-    print(f"| system | steps/s (median) | ratio to raw gymnasium (median of per-round ratios) |")
-    print(f"|---|---|---|")
+    print("| system | steps/s (median) | ratio to raw gymnasium (median of per-round ratios) | per-round ratios |")
+    print("|---|---|---|---|")
     for name, values in rates.items():
         ratios = [value / base for value, base in zip(values, baseline)]
-        print(f"| {name} | {statistics.median(values):,.0f} | {statistics.median(ratios):.2f} |")
+        rounds = " ".join(f"{ratio:.2f}" for ratio in ratios)
+        print(f"| {name} | {statistics.median(values):,.0f} | {statistics.median(ratios):.2f} | {rounds} |")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,45 @@ from tonic_trl import seeding
 _NEXT_ENTRIES = ("observation", "reward", "terminated", "truncated", "done")
 
 
+# The one place that builds TensorDicts through tensordict's private fast paths: each skips
+# checks that hold by construction here (the batch size is the env's, the entries are
+# tensors of that batch); tests/test_envs.py checks them against the public calls.
+def new_tensordict(entries, batch_size):
+    """TensorDict(entries, batch_size) without the per-entry validation."""
+    return TensorDict._new_unsafe(entries, batch_size=batch_size)
+
+
+def shallow_copy(tensordict, batch_size):
+    """tensordict.clone(recurse=False) for a plain TensorDict (nested ones are shared, not copied)."""
+    if type(tensordict) is not TensorDict:
+        return tensordict.clone(False)
+    return TensorDict._new_unsafe(dict(tensordict._tensordict), batch_size=batch_size)
+
+
+def entries(tensordict):
+    """The {key: value} mapping of a TensorDict's root, read without a `get` per key
+    (do not modify it)."""
+    if type(tensordict) is TensorDict:
+        return tensordict._tensordict
+    return dict(tensordict.items())
+
+
+def set_entry(tensordict, key, value):
+    """tensordict.set(key, value) for a `value` of the tensordict's batch and device by
+    construction (computed from its own entries), without the checks of `set` (a tenth
+    of its cost)."""
+    if type(tensordict) is TensorDict and not tensordict.is_locked and type(key) is str:
+        tensordict._set_str(key, value, validated=True, inplace=False)
+    else:
+        tensordict.set(key, value)
+    return tensordict
+
+
+def set_next(tensordict, next_tensordict):
+    """tensordict["next"] = next_tensordict (of the env's batch size by construction)."""
+    return set_entry(tensordict, "next", next_tensordict)
+
+
 class TonicEnv(EnvBase):
     """A batch of W workers (batch size [W]), or one env with batch size [] if `batched=False`.
 
@@ -55,10 +94,10 @@ class TonicEnv(EnvBase):
 
     def _root(self, observations):
         flags = np.zeros((3, self._count, 1), bool)
-        return TensorDict._new_unsafe({
+        return new_tensordict({
             "observation": self._tensor(observations), "done": self._tensor(flags[0]),
             "terminated": self._tensor(flags[1]), "truncated": self._tensor(flags[2]),
-        }, batch_size=self._shape)
+        }, self._shape)
 
     def _reset(self, tensordict=None, **kwargs):
         if self._restored:  # continue the episodes of a restored state instead of starting new ones
@@ -81,8 +120,7 @@ class TonicEnv(EnvBase):
         if not np.isfinite(result[0]).all():
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
         arrays = result if self._batched else [array[0] for array in result]
-        return TensorDict._new_unsafe(dict(zip(_NEXT_ENTRIES, map(torch.from_numpy, arrays))),
-                                      batch_size=self._shape)
+        return new_tensordict(dict(zip(_NEXT_ENTRIES, map(torch.from_numpy, arrays))), self._shape)
 
     def _set_seed(self, seed):
         if seed is not None:

@@ -5,11 +5,25 @@
 - `TimeFeature`: appends the remaining time to the observation.
 
 They work on any TorchRL env, batched or not, with partial resets ("_reset").
+On CPU tensors their arithmetic runs in numpy on the tensors' memory: a torch call on
+a tensor of a few numbers costs 3-6 us on these CPUs, the numpy one under 1 us, and
+the env step is ~100 us. Elsewhere (an accelerator, a tensor that requires grad) the
+same formulas run in torch.
 """
 
+
+def _array(tensor):
+    """The numpy view of a CPU tensor that needs no grad, else None."""
+    if tensor.device.type != "cpu" or tensor.requires_grad:
+        return None
+    return tensor.numpy()
+
+import numpy as np
 import torch
 from torchrl.data import Bounded, Unbounded
 from torchrl.envs import StepCounter, Transform
+
+from tonic_trl.envs.env import set_entry
 
 
 class ActionRescale(Transform):
@@ -38,12 +52,24 @@ class ActionRescale(Transform):
         if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
             raise ValueError("ActionRescale needs finite action bounds (use scaled_actions=False)")
         unit = bool((low == -1).all() and (high == 1).all())
-        self.__dict__["_affine_cache"] = ((high - low) / 2, (high + low) / 2, unit)
+        scale, offset = (high - low) / 2, (high + low) / 2
+        self.__dict__["_affine_cache"] = (scale, offset, unit, scale.numpy(), offset.numpy())
 
     def _inv_apply_transform(self, action):
-        scale, offset, unit = self._affine()
+        scale, offset, unit, scale_array, offset_array = self._affine()
+        array = _array(action) if action.dtype == scale.dtype else None
+        if array is not None:
+            clipped = array.clip(-1.0, 1.0)
+            return torch.from_numpy(clipped if unit else clipped * scale_array + offset_array)
         clipped = action.clamp(-1.0, 1.0)
-        return clipped if unit else clipped * scale + offset  # two roundings, as numpy's
+        return clipped if unit else clipped * scale.to(action.device) + offset.to(action.device)
+
+    def _inv_call(self, tensordict):
+        key = self.__dict__.get("_key") or self.__dict__.setdefault("_key", self.in_keys_inv[0])
+        return set_entry(tensordict, key, self._inv_apply_transform(tensordict.get(key)))
+
+    def _step(self, tensordict, next_tensordict):
+        return next_tensordict  # nothing to do on the way out (Transform's default loops over no keys)
 
     def transform_input_spec(self, input_spec):
         input_spec = input_spec.clone()
@@ -81,15 +107,21 @@ class Timeouts(StepCounter):
         return self.max_steps
 
     def _step(self, tensordict, next_tensordict):
-        count = tensordict.get("step_count") + 1
-        next_tensordict.set("step_count", count)
-        self._last = count
+        count = tensordict.get("step_count")
+        array = _array(count)
+        count = torch.from_numpy(array + 1) if array is not None else count + 1
+        set_entry(next_tensordict, "step_count", count)
+        self.__dict__["_last"] = count  # (nn.Module's __setattr__ costs more than the step)
         if self.max_steps is None:
             return next_tensordict
-        timeout = count >= self.max_steps
         truncated = next_tensordict.get("truncated")
-        if not (timeout | truncated).any():  # the usual step: no flag to change
+        array, truncated_array = _array(count), _array(truncated)
+        if array is not None and truncated_array is not None:
+            if not (array.max() >= self.max_steps or truncated_array.any()):
+                return next_tensordict  # the usual step: no flag to change
+        elif not ((count >= self.max_steps) | truncated).any():
             return next_tensordict
+        timeout = count >= self.max_steps
         terminated = next_tensordict.get("terminated")
         if self.terminal:
             terminated = terminated | timeout
@@ -112,9 +144,9 @@ class Timeouts(StepCounter):
                 counts = torch.zeros(shape, dtype=torch.int64, device=tensordict_reset.device)
             else:
                 counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
-        self._restored = None
+        self.__dict__["_restored"] = None
         tensordict_reset.set("step_count", counts)
-        self._last = counts
+        self.__dict__["_last"] = counts
         return tensordict_reset
 
     def get_state(self):

@@ -13,23 +13,13 @@ them (`env.append_transform(...)`).
 import sys
 
 import torch
-from tensordict import TensorDict
 from torchrl.data import Composite
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, TransformedEnv
 
-from tonic_trl.envs.env import TonicEnv
+from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_next, shallow_copy
 from tonic_trl.envs.transforms import ActionRescale, TimeFeature, Timeouts
 
 _NOT_CARRIED = ("next", "action", "reward")
-
-
-def _set_next(tensordict, next_tensordict):
-    """tensordict["next"] = next_tensordict; on a plain unlocked TensorDict without the
-    checks of `set` (a tenth of its cost), the batch size being the env's by construction."""
-    if type(tensordict) is TensorDict and not tensordict.is_locked:
-        tensordict._set_str("next", next_tensordict, validated=True, inplace=False)
-    else:
-        tensordict.set("next", next_tensordict)
 
 
 class TonicTransformedEnv(TransformedEnv):
@@ -58,38 +48,61 @@ class TonicTransformedEnv(TransformedEnv):
         return getattr(base, "name", None) or getattr(base, "env_name", None) or type(base).__name__
 
     def _lean(self):
-        lean = self.__dict__.get("_lean_keys")
-        if lean is None:
-            if not isinstance(self.base_env, TonicEnv):
-                lean = ()
-            else:  # the entries a root holds: observations (with step_count) and flags
-                lean = tuple(self.observation_spec.keys()) + tuple(self.full_done_spec.keys())
-            self.__dict__["_lean_keys"] = lean
+        """(base env, transform, batch size, root keys) over a TonicEnv, else None; read once
+        (TransformedEnv's `transform`, `base_env` and `batch_size` are properties that cost
+        several us each)."""
+        lean = self.__dict__.get("_lean_parts", False)
+        if lean is False:
+            lean = None
+            if isinstance(self.base_env, TonicEnv):  # the entries a root holds: observations and flags
+                keys = tuple(self.observation_spec.keys()) + tuple(self.full_done_spec.keys())
+                transform = self.transform
+                transforms = tuple(transform) if isinstance(transform, Compose) else (transform,)
+                lean = (self.base_env, transforms, self.batch_size, keys)
+            self.__dict__["_lean_parts"] = lean
         return lean
 
+    def empty_cache(self):
+        self.__dict__.pop("_lean_parts", None)  # transforms were added or replaced
+        super().empty_cache()
+
+    def _lean_step(self, lean, tensordict):
+        """What TransformedEnv._step does (Compose's inverse calls in reverse order, the base
+        step, Compose's step calls), on the transforms read once."""
+        base, transforms, batch_size, _ = lean
+        inputs = shallow_copy(tensordict, batch_size)
+        for transform in reversed(transforms):
+            inputs = transform._inv_call(inputs)
+        next_tensordict = base._step(inputs)
+        for transform in transforms:
+            next_tensordict = transform._step(inputs, next_tensordict)
+        return next_tensordict
+
     def _step(self, tensordict):
-        if not self._lean() or "_step" in tensordict.keys():
+        lean = self._lean()
+        if lean is None or "_step" in tensordict.keys():
             return super()._step(tensordict)
-        inputs = self.transform._inv_call(tensordict.clone(False))
-        return self.transform._step(inputs, self.base_env._step(inputs))
+        return self._lean_step(lean, tensordict)
 
     def step(self, tensordict):
-        if not self._lean() or "_step" in tensordict.keys() or "next" in tensordict.keys():
+        lean = self._lean()
+        if lean is None or "_step" in tensordict.keys() or "next" in tensordict.keys():
             return super().step(tensordict)
-        _set_next(tensordict, self._step(tensordict))
+        set_next(tensordict, self._lean_step(lean, tensordict))
         return tensordict
 
     def _step_and_maybe_reset(self, tensordict):
-        keys = self._lean()
-        if not keys or "_step" in tensordict.keys() or "next" in tensordict.keys():
+        lean = self._lean()
+        if lean is None or "_step" in tensordict.keys() or "next" in tensordict.keys():
             return super()._step_and_maybe_reset(tensordict)
-        next_tensordict = self._step(tensordict)
-        _set_next(tensordict, next_tensordict)
-        following = {key: value for key, value in tensordict.items() if key not in _NOT_CARRIED}
-        for key in keys:
-            following[key] = next_tensordict.get(key)
-        following = TensorDict._new_unsafe(following, batch_size=self.batch_size)
-        if next_tensordict.get("done").any():
+        next_tensordict = self._lean_step(lean, tensordict)
+        set_next(tensordict, next_tensordict)
+        following = {key: value for key, value in entries(tensordict).items() if key not in _NOT_CARRIED}
+        outputs = entries(next_tensordict)
+        for key in lean[3]:
+            following[key] = outputs[key]
+        following = new_tensordict(following, lean[2])
+        if outputs["done"].any():
             following = self.maybe_reset(following)
         return tensordict, following
 
