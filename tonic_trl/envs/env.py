@@ -27,13 +27,6 @@ def new_tensordict(entries, batch_size):
     return TensorDict._new_unsafe(entries, batch_size=batch_size)
 
 
-def shallow_copy(tensordict, batch_size):
-    """tensordict.clone(recurse=False) for a plain TensorDict (nested ones are shared, not copied)."""
-    if type(tensordict) is not TensorDict:
-        return tensordict.clone(False)
-    return TensorDict._new_unsafe(dict(tensordict._tensordict), batch_size=batch_size)
-
-
 def entries(tensordict):
     """The {key: value} mapping of a TensorDict's root, read without a `get` per key
     (do not modify it)."""

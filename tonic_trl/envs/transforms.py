@@ -14,7 +14,7 @@ same formulas run in torch.
 
 def _array(tensor):
     """The numpy view of a CPU tensor that needs no grad, else None."""
-    if tensor.device.type != "cpu" or tensor.requires_grad:
+    if not tensor.is_cpu or tensor.requires_grad:
         return None
     return tensor.numpy()
 

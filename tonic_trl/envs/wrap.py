@@ -16,10 +16,21 @@ import torch
 from torchrl.data import Composite
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, TransformedEnv
 
-from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_next, shallow_copy
+from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_entry, set_next
 from tonic_trl.envs.transforms import ActionRescale, TimeFeature, Timeouts
 
 _NOT_CARRIED = ("next", "action", "reward")
+
+
+def done_any(done):
+    """done.any(), in numpy for a CPU tensor (a few us less)."""
+    return bool(done.numpy().any()) if done.is_cpu else bool(done.any())
+
+
+def _plain(tensordict):
+    """A root without partial steps ("_step") or preset outputs ("next"): the lean path's case."""
+    root = entries(tensordict)
+    return "_step" not in root and "next" not in root
 
 
 class TonicTransformedEnv(TransformedEnv):
@@ -58,7 +69,9 @@ class TonicTransformedEnv(TransformedEnv):
                 keys = tuple(self.observation_spec.keys()) + tuple(self.full_done_spec.keys())
                 transform = self.transform
                 transforms = tuple(transform) if isinstance(transform, Compose) else (transform,)
-                lean = (self.base_env, transforms, self.batch_size, keys)
+                written = tuple({key for t in transforms for key in t.in_keys_inv})
+                if all(isinstance(key, str) for key in written):
+                    lean = (self.base_env, transforms, self.batch_size, keys, written)
             self.__dict__["_lean_parts"] = lean
         return lean
 
@@ -68,32 +81,43 @@ class TonicTransformedEnv(TransformedEnv):
 
     def _lean_step(self, lean, tensordict):
         """What TransformedEnv._step does (Compose's inverse calls in reverse order, the base
-        step, Compose's step calls), on the transforms read once."""
-        base, transforms, batch_size, _ = lean
-        inputs = shallow_copy(tensordict, batch_size)
+        step, Compose's step calls), on the transforms read once. Instead of TransformedEnv's
+        shallow copy of the root, the entries that the inverse calls write (their
+        `in_keys_inv`) are put back afterwards."""
+        base, transforms, _, _, written = lean
+        root = entries(tensordict)
+        saved = [(key, root.get(key)) for key in written]
+        inputs = tensordict
         for transform in reversed(transforms):
             inputs = transform._inv_call(inputs)
-        next_tensordict = base._step(inputs)
-        for transform in transforms:
-            next_tensordict = transform._step(inputs, next_tensordict)
+        try:
+            next_tensordict = base._step(inputs)
+            for transform in transforms:
+                next_tensordict = transform._step(inputs, next_tensordict)
+        finally:
+            for key, value in saved:
+                if value is None:
+                    inputs.pop(key, None)
+                else:
+                    set_entry(inputs, key, value)
         return next_tensordict
 
     def _step(self, tensordict):
         lean = self._lean()
-        if lean is None or "_step" in tensordict.keys():
+        if lean is None or "_step" in entries(tensordict):
             return super()._step(tensordict)
         return self._lean_step(lean, tensordict)
 
     def step(self, tensordict):
         lean = self._lean()
-        if lean is None or "_step" in tensordict.keys() or "next" in tensordict.keys():
+        if lean is None or not _plain(tensordict):
             return super().step(tensordict)
         set_next(tensordict, self._lean_step(lean, tensordict))
         return tensordict
 
     def _step_and_maybe_reset(self, tensordict):
         lean = self._lean()
-        if lean is None or "_step" in tensordict.keys() or "next" in tensordict.keys():
+        if lean is None or not _plain(tensordict):
             return super()._step_and_maybe_reset(tensordict)
         next_tensordict = self._lean_step(lean, tensordict)
         set_next(tensordict, next_tensordict)
@@ -102,7 +126,7 @@ class TonicTransformedEnv(TransformedEnv):
         for key in lean[3]:
             following[key] = outputs[key]
         following = new_tensordict(following, lean[2])
-        if outputs["done"].any():
+        if done_any(outputs["done"]):
             following = self.maybe_reset(following)
         return tensordict, following
 
