@@ -14,9 +14,10 @@ same formulas run in torch.
 
 def _array(tensor):
     """The numpy view of a CPU tensor that needs no grad, else None."""
-    if not tensor.is_cpu or tensor.requires_grad:
+    try:
+        return tensor.numpy()
+    except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
         return None
-    return tensor.numpy()
 
 import numpy as np
 import torch
@@ -109,14 +110,18 @@ class Timeouts(StepCounter):
     def _step(self, tensordict, next_tensordict):
         count = tensordict.get("step_count")
         array = _array(count)
-        count = torch.from_numpy(array + 1) if array is not None else count + 1
+        if array is not None:
+            array = array + 1
+            count = torch.from_numpy(array)
+        else:
+            count = count + 1
         set_entry(next_tensordict, "step_count", count)
         self.__dict__["_last"] = count  # (nn.Module's __setattr__ costs more than the step)
         if self.max_steps is None:
             return next_tensordict
         truncated = next_tensordict.get("truncated")
-        array, truncated_array = _array(count), _array(truncated)
-        if array is not None and truncated_array is not None:
+        truncated_array = _array(truncated) if array is not None else None
+        if truncated_array is not None:
             if not (array.max() >= self.max_steps or truncated_array.any()):
                 return next_tensordict  # the usual step: no flag to change
         elif not ((count >= self.max_steps) | truncated).any():
