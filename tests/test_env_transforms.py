@@ -242,3 +242,44 @@ def test_time_feature_per_worker_after_partial_resets(closing):
 def test_time_feature_needs_a_limit():
     with pytest.raises(ValueError, match="time_feature needs an episode length"):
         wrap(_tonic_batch([3]), time_feature=True)
+
+
+# ---------------------------------------------------------------------------
+# The lean paths against TorchRL's own
+
+
+def test_lean_step_equals_torchrl_transformed_env(closing):
+    """TonicTransformedEnv's lean step_and_maybe_reset gives what TorchRL's TransformedEnv
+    gives with the same transforms on the same kind of base env (partial resets included)."""
+    lean = wrap(_tonic_batch([3, 5, None]), max_episode_steps=6, time_feature=True)
+    plain = TransformedEnv(_tonic_batch([3, 5, None]),
+                           Compose(Timeouts(6), ActionRescale(), TimeFeature(6)))
+    closing(lean)
+    closing(plain)
+    assert type(plain).step_and_maybe_reset is TransformedEnv.step_and_maybe_reset
+    actions = np.random.default_rng(0).uniform(-2, 2, (9, 3, 2))
+    ours, _ = _steps(lean, actions)
+    theirs, _ = _steps(plain, actions)
+    for mine, reference in zip(ours, theirs):
+        assert set(mine.keys(True, True)) == set(reference.keys(True, True))
+        for key in reference.keys(True, True):
+            assert torch.equal(mine[key], reference[key]), key
+
+
+def test_private_fast_paths_equal_the_public_calls():
+    from tensordict import TensorDict
+
+    from tonic_trl.envs.env import entries, new_tensordict, set_entry, set_next
+    values = {"a": torch.arange(6.0).reshape(3, 2), "b": torch.ones(3, 1, dtype=torch.bool)}
+    fast, public = new_tensordict(dict(values), torch.Size([3])), TensorDict(dict(values), batch_size=[3])
+    assert (fast == public).all() and fast.batch_size == public.batch_size
+    assert dict(entries(fast)) == dict(fast.items())
+    set_entry(fast, "c", torch.zeros(3, 4))
+    public.set("c", torch.zeros(3, 4))
+    set_next(fast, new_tensordict({"a": torch.zeros(3, 2)}, torch.Size([3])))
+    public.set("next", TensorDict({"a": torch.zeros(3, 2)}, batch_size=[3]))
+    assert set(fast.keys(True, True)) == set(public.keys(True, True))
+    assert (fast == public).all()
+    locked = public.clone().lock_()
+    with pytest.raises(RuntimeError):
+        set_entry(locked, "d", torch.zeros(3))  # the public path, with its checks, for a locked one
