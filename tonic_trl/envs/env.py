@@ -35,6 +35,15 @@ def entries(tensordict):
     return dict(tensordict.items())
 
 
+def get_entry(tensordict, key):
+    """tensordict.get(key) for a root key, read from the plain dict of a plain TensorDict."""
+    if type(tensordict) is TensorDict and type(key) is str:
+        value = tensordict._tensordict.get(key)
+        if value is not None:
+            return value
+    return tensordict.get(key)
+
+
 def set_entry(tensordict, key, value):
     """tensordict.set(key, value) for a `value` of the tensordict's batch and device by
     construction (computed from its own entries), without the checks of `set` (a tenth

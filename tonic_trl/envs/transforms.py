@@ -24,7 +24,7 @@ import torch
 from torchrl.data import Bounded, Unbounded
 from torchrl.envs import StepCounter, Transform
 
-from tonic_trl.envs.env import set_entry
+from tonic_trl.envs.env import get_entry, set_entry
 
 
 class ActionRescale(Transform):
@@ -67,7 +67,7 @@ class ActionRescale(Transform):
 
     def _inv_call(self, tensordict):
         key = self.__dict__.get("_key") or self.__dict__.setdefault("_key", self.in_keys_inv[0])
-        return set_entry(tensordict, key, self._inv_apply_transform(tensordict.get(key)))
+        return set_entry(tensordict, key, self._inv_apply_transform(get_entry(tensordict, key)))
 
     def _step(self, tensordict, next_tensordict):
         return next_tensordict  # nothing to do on the way out (Transform's default loops over no keys)
@@ -108,7 +108,7 @@ class Timeouts(StepCounter):
         return self.max_steps
 
     def _step(self, tensordict, next_tensordict):
-        count = tensordict.get("step_count")
+        count = get_entry(tensordict, "step_count")
         array = _array(count)
         if array is not None:
             array = array + 1
@@ -119,7 +119,7 @@ class Timeouts(StepCounter):
         self.__dict__["_last"] = count  # (nn.Module's __setattr__ costs more than the step)
         if self.max_steps is None:
             return next_tensordict
-        truncated = next_tensordict.get("truncated")
+        truncated = get_entry(next_tensordict, "truncated")
         truncated_array = _array(truncated) if array is not None else None
         if truncated_array is not None:
             if not (array.max() >= self.max_steps or truncated_array.any()):
