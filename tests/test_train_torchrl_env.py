@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_train import NORMAL, argv, assert_one_line_error, column, run, run_ok, trainer
+from test_train import argv, assert_one_line_error, column, run, run_ok, trainer
 from helpers import read_log
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 

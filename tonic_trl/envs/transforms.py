@@ -19,7 +19,6 @@ def _array(tensor):
     except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
         return None
 
-import numpy as np
 import torch
 from torchrl.data import Bounded, Unbounded
 from torchrl.envs import StepCounter, Transform
