@@ -1,0 +1,124 @@
+"""Env steps/s of the original Tonic (v0.3, torch) and tonic_trl, agent by agent, on walker-walk.
+
+    python -m benchmark.peers.speed_walker TONIC_SOURCE [--agents A2C TRPO ...] [--rounds 2] [--work DIR]
+
+For each agent, runs alternate between the libraries (Tonic, ours, Tonic, ours, ...),
+one process at a time, one torch thread each (`OMP_NUM_THREADS=1` and
+`torch.set_num_threads(1)`), seed 0, no test episodes. Each run is the library's
+own `train` script with its default agent, except the off-policy warm-up (below),
+and logs a row every WINDOW_EPOCH steps; the speed is
+(steps_b - steps_a) / (seconds_b - seconds_a) between the log rows that bound the
+window, so start-up and the first update phases are left out.
+
+- On-policy (A2C, TRPO, PPO): Tonic's defaults; the window is steps 4096-12288,
+  two full cycles of a 4096-step segment collection plus its update.
+- Off-policy (DDPG, TD3, D4PG, SAC): the first update at step 1,000 and the end of
+  uniform actions at 2,000 (Tonic: 10,000 and 20,000), to spare CPU; everything
+  that costs time per step is Tonic's default (50 batches of 100 every 50 steps,
+  the networks, 5-step returns for D4PG). The window is steps 3000-5000.
+- MPO: the first update at 1,000; window 2000-3000 (it samples its policy from
+  step 0, so there is no uniform phase to skip).
+
+Prints one line per run and, per agent, each round's ratio ours/Tonic (a round is
+a Tonic run followed by ours) and their median.
+"""
+
+import argparse
+import csv
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+
+ADAPTER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tonic_v03.py")
+ON_POLICY = ("A2C", "TRPO", "PPO")
+AGENTS = ON_POLICY + ("DDPG", "TD3", "D4PG", "SAC", "MPO")
+ENVIRONMENT = "walker-walk"
+
+
+def schedule(agent):
+    """(steps, epoch_steps, window start, window end)."""
+    if agent in ON_POLICY:
+        return 12288, 4096, 4096, 12288
+    if agent == "MPO":
+        return 3000, 1000, 2000, 3000
+    return 5000, 1000, 3000, 5000
+
+
+def agent_arguments(agent, package):
+    """The constructor arguments: only the off-policy warm-up differs from the defaults."""
+    if agent in ON_POLICY:
+        return ""
+    return_steps = ", return_steps=5" if agent in ("D4PG", "MPO") else ""
+    replay = f"replay={package}.replays.Buffer(steps_before_batches=1000{return_steps})"
+    if agent == "MPO":
+        return replay
+    noise = "NoActionNoise" if agent == "SAC" else "NormalActionNoise"
+    return f"{replay}, exploration={package}.explorations.{noise}(start_steps=2000)"
+
+
+def commands(library, agent, source):
+    steps, epoch_steps, _, _ = schedule(agent)
+    trainer = f"Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps=10**9, test_episodes=0, show_progress=False)"
+    if library == "tonic":
+        return [sys.executable, ADAPTER, source, "--threads", "1", "--",
+                "--header", "import tonic.torch", "--agent", f"tonic.torch.agents.{agent}({agent_arguments(agent, 'tonic')})",
+                "--environment", f"tonic.environments.ControlSuite({ENVIRONMENT!r})",
+                "--trainer", f"tonic.{trainer}", "--seed", "0", "--name", f"Tonic-{agent}"]
+    return [sys.executable, "-m", "tonic_trl.train",
+            "--header", "import torch; torch.set_num_threads(1)",
+            "--agent", f"tonic_trl.agents.{agent}({agent_arguments(agent, 'tonic_trl')})",
+            "--environment", f"tonic_trl.envs.ControlSuite({ENVIRONMENT!r})",
+            "--trainer", f"tonic_trl.{trainer}", "--seed", "0", "--name", agent]
+
+
+def window_speed(log_path, start, end):
+    with open(log_path, newline="") as file:
+        rows = {round(float(row["train/steps"])): float(row["train/seconds"]) for row in csv.DictReader(file)}
+    if start not in rows or end not in rows:
+        raise RuntimeError(f"{log_path}: no rows at steps {start} and {end} (rows at {sorted(rows)})")
+    return (end - start) / (rows[end] - rows[start])
+
+
+def run(library, agent, source, work):
+    folder = os.path.join(work, library)
+    name = f"Tonic-{agent}" if library == "tonic" else agent
+    shutil.rmtree(os.path.join(folder, ENVIRONMENT, name), ignore_errors=True)
+    os.makedirs(folder, exist_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    with open(os.path.join(folder, f"{agent}.out"), "w") as output:
+        subprocess.run(commands(library, agent, source), cwd=folder, env=env, stdout=output,
+                       stderr=subprocess.STDOUT, check=True)
+    _, _, start, end = schedule(agent)
+    return window_speed(os.path.join(folder, ENVIRONMENT, name, "0", "log.csv"), start, end)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("source", help="folder holding Tonic's tonic/ package")
+    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=AGENTS)
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--work", default=os.path.join("benchmark", "runs", "speed_walker"))
+    args = parser.parse_args(argv)
+    source, work = os.path.abspath(args.source), os.path.abspath(args.work)
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, {ENVIRONMENT}, one thread, "
+          f"{args.rounds} rounds (Tonic then ours), env steps/s over each agent's window", flush=True)
+    summary = []
+    for agent in args.agents:
+        ratios = []
+        for round_index in range(args.rounds):
+            tonic = run("tonic", agent, source, work)
+            ours = run("ours", agent, source, work)
+            ratios.append(ours / tonic)
+            print(f"{agent:5s} round {round_index}: Tonic {tonic:7.1f}  ours {ours:7.1f}  ratio {ours / tonic:5.2f}",
+                  flush=True)
+        summary.append((agent, ratios))
+    print("\n| agent | ratios per round (ours/Tonic) | median |\n|---|---|---|")
+    for agent, ratios in summary:
+        print(f"| {agent} | {', '.join(f'{ratio:.2f}' for ratio in ratios)} | {statistics.median(ratios):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
