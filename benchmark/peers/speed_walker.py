@@ -19,8 +19,11 @@ window, so start-up and the first update phases are left out.
 - MPO: the first update at 1,000; window 2000-3000 (it samples its policy from
   step 0, so there is no uniform phase to skip).
 
-Prints one line per run and, per agent, each round's ratio ours/Tonic (a round is
-a Tonic run followed by ours) and their median.
+Both libraries also log the process's CPU time per epoch (`train/cpu_seconds`, through
+a `--before_training` snippet that only observes the logger), so each run gives env steps
+per wall-clock second and per CPU second over the window. Prints one line per run and,
+per agent, each round's ratios ours/Tonic (a round is a Tonic run followed by ours) and
+their medians.
 """
 
 import argparse
@@ -36,6 +39,14 @@ ADAPTER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tonic_v03.py
 ON_POLICY = ("A2C", "TRPO", "PPO")
 AGENTS = ON_POLICY + ("DDPG", "TD3", "D4PG", "SAC", "MPO")
 ENVIRONMENT = "walker-walk"
+# Both log the process's CPU time (time.process_time) in each epoch row, as train/cpu_seconds,
+# by observing the logger: nothing in either loop changes. On a shared host the CPU time a
+# process used is a steadier measure of its work than the wall clock.
+TONIC_CPU_CLOCK = ("_logger = tonic.logger.get_current_logger(); "
+                   "_logger.dump = lambda *a, _dump=_logger.dump, _store=_logger.store, _time=__import__('time'): "
+                   "(_store('train/cpu_seconds', _time.process_time()), _dump(*a))[1]")
+OURS_CPU_CLOCK = ("trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'): "
+                  "{'train/cpu_seconds': _time.process_time()})")
 
 
 def schedule(agent):
@@ -66,20 +77,24 @@ def commands(library, agent, source):
         return [sys.executable, ADAPTER, source, "--threads", "1", "--",
                 "--header", "import tonic.torch", "--agent", f"tonic.torch.agents.{agent}({agent_arguments(agent, 'tonic')})",
                 "--environment", f"tonic.environments.ControlSuite({ENVIRONMENT!r})",
-                "--trainer", f"tonic.{trainer}", "--seed", "0", "--name", f"Tonic-{agent}"]
+                "--trainer", f"tonic.{trainer}", "--before_training", TONIC_CPU_CLOCK,
+                "--seed", "0", "--name", f"Tonic-{agent}"]
     return [sys.executable, "-m", "tonic_trl.train",
             "--header", "import torch; torch.set_num_threads(1)",
             "--agent", f"tonic_trl.agents.{agent}({agent_arguments(agent, 'tonic_trl')})",
             "--environment", f"tonic_trl.envs.ControlSuite({ENVIRONMENT!r})",
-            "--trainer", f"tonic_trl.{trainer}", "--seed", "0", "--name", agent]
+            "--trainer", f"tonic_trl.{trainer}", "--before_training", OURS_CPU_CLOCK,
+            "--seed", "0", "--name", agent]
 
 
 def window_speed(log_path, start, end):
+    """(env steps per wall-clock second, env steps per CPU second) between the rows at start and end."""
     with open(log_path, newline="") as file:
-        rows = {round(float(row["train/steps"])): float(row["train/seconds"]) for row in csv.DictReader(file)}
+        rows = {round(float(row["train/steps"])): row for row in csv.DictReader(file)}
     if start not in rows or end not in rows:
         raise RuntimeError(f"{log_path}: no rows at steps {start} and {end} (rows at {sorted(rows)})")
-    return (end - start) / (rows[end] - rows[start])
+    return tuple((end - start) / (float(rows[end][key]) - float(rows[start][key]))
+                 for key in ("train/seconds", "train/cpu_seconds"))
 
 
 def run(library, agent, source, work):
@@ -107,17 +122,21 @@ def main(argv=None):
           f"{args.rounds} rounds (Tonic then ours), env steps/s over each agent's window", flush=True)
     summary = []
     for agent in args.agents:
-        ratios = []
+        wall, cpu = [], []
         for round_index in range(args.rounds):
             tonic = run("tonic", agent, source, work)
             ours = run("ours", agent, source, work)
-            ratios.append(ours / tonic)
-            print(f"{agent:5s} round {round_index}: Tonic {tonic:7.1f}  ours {ours:7.1f}  ratio {ours / tonic:5.2f}",
-                  flush=True)
-        summary.append((agent, ratios))
-    print("\n| agent | ratios per round (ours/Tonic) | median |\n|---|---|---|")
-    for agent, ratios in summary:
-        print(f"| {agent} | {', '.join(f'{ratio:.2f}' for ratio in ratios)} | {statistics.median(ratios):.2f} |")
+            wall.append(ours[0] / tonic[0])
+            cpu.append(ours[1] / tonic[1])
+            print(f"{agent:5s} round {round_index}: steps/s wall Tonic {tonic[0]:6.1f} ours {ours[0]:6.1f} "
+                  f"ratio {wall[-1]:4.2f} | per CPU second Tonic {tonic[1]:6.1f} ours {ours[1]:6.1f} "
+                  f"ratio {cpu[-1]:4.2f}", flush=True)
+        summary.append((agent, wall, cpu))
+    print("\n| agent | wall-clock ratios per round (ours/Tonic) | median | CPU-time ratios | median |")
+    print("|---|---|---|---|---|")
+    for agent, wall, cpu in summary:
+        print(f"| {agent} | {', '.join(f'{ratio:.2f}' for ratio in wall)} | {statistics.median(wall):.2f} | "
+              f"{', '.join(f'{ratio:.2f}' for ratio in cpu)} | {statistics.median(cpu):.2f} |")
 
 
 if __name__ == "__main__":
