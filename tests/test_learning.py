@@ -51,16 +51,18 @@ PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
 
 def test_td3_learns_pendulum_in_6000_steps(tmp_path):
     """TD3 on Pendulum-v1, seed 0: -1,500 at the start; -174 at step 6,000 at commit 520db25
-    (-186 and -268 for seeds 1 and 2). An agent that does not learn stays below -1,000.
-    About 25 s on the shared 2-core machine."""
+    (-186 and -268 for seeds 1 and 2). An agent that does not learn stays below -1,000: with the
+    actor loss's sign flipped this run ends at -1608, with a zero discount at -1311.
+    40-55 s on the shared 2-core machine (29 s of CPU)."""
     curve = train(tmp_path, off_policy("TD3"), PENDULUM, steps=6000, epoch_steps=2000)
     assert_learns(curve, 6000, threshold=-700)
 
 
 @pytest.mark.slow
 def test_ppo_learns_inverted_pendulum(tmp_path):
-    """On-policy: PPO with Tonic's defaults on InvertedPendulum-v5, seed 0: 458 at step
-    102,400 (seed 1: 442; the benchmark's run reaches 1,000 at 163,840). About 25 at the start."""
+    """On-policy: PPO with Tonic's defaults on InvertedPendulum-v5, seed 0: 28, 54, 278, 228, 458
+    at steps 20,480 ... 102,400 (the same curve as benchmark/data/InvertedPendulum-v5/PPO/0, which
+    reaches 1,000 at 163,840; seed 1: 442 at 102,400). 164 s on the shared host."""
     curve = train(tmp_path, "tonic_trl.agents.PPO()", "tonic_trl.envs.Gym('InvertedPendulum-v5')",
                   steps=102400, epoch_steps=20480)
     assert_learns(curve, 102400, threshold=150)
@@ -68,23 +70,24 @@ def test_ppo_learns_inverted_pendulum(tmp_path):
 
 @pytest.mark.slow
 def test_ddpg_learns_pendulum_in_6000_steps(tmp_path):
-    """Deterministic off-policy: DDPG on Pendulum-v1, seed 0: -173 at step 6,000 (the
-    benchmark's run, benchmark/data/Pendulum-v1/DDPG/0)."""
+    """Deterministic off-policy: DDPG on Pendulum-v1, seed 0: -1391, -214, -173 at steps 2,000,
+    4,000, 6,000 (as benchmark/data/Pendulum-v1/DDPG/0). 92 s on the shared host."""
     curve = train(tmp_path, off_policy("DDPG"), PENDULUM, steps=6000, epoch_steps=2000)
     assert_learns(curve, 6000, threshold=-600)
 
 
 @pytest.mark.slow
 def test_sac_learns_pendulum_in_6000_steps(tmp_path):
-    """Stochastic off-policy: SAC (fixed alpha 0.2) on Pendulum-v1, seed 0: -149 at step 6,000
-    (benchmark/data/Pendulum-v1/SAC/0)."""
+    """Stochastic off-policy: SAC (fixed alpha 0.2) on Pendulum-v1, seed 0: -1644, -621, -149 at
+    steps 2,000, 4,000, 6,000 (as benchmark/data/Pendulum-v1/SAC/0). 111 s on the shared host."""
     curve = train(tmp_path, off_policy("SAC", noise="NoActionNoise"), PENDULUM, steps=6000, epoch_steps=2000)
     assert_learns(curve, 6000, threshold=-600)
 
 
 @pytest.mark.slow
 def test_d4pg_learns_pendulum_in_6000_steps(tmp_path):
-    """Distributional: D4PG (5-step returns, categorical critic) on Pendulum-v1, seed 0: -168
-    at step 6,000 (benchmark/data/Pendulum-v1/D4PG/0)."""
+    """Distributional: D4PG (5-step returns, categorical critic) on Pendulum-v1, seed 0: -1004,
+    -209, -168 at steps 2,000, 4,000, 6,000 (as benchmark/data/Pendulum-v1/D4PG/0). 120 s on the
+    shared host."""
     curve = train(tmp_path, off_policy("D4PG", return_steps=5), PENDULUM, steps=6000, epoch_steps=2000)
     assert_learns(curve, 6000, threshold=-600)
