@@ -142,7 +142,8 @@ def test_pendulum_end_to_end(capsys):
     arguments = argv()
     out = run_ok(capsys, arguments)
     path = os.path.join("Pendulum-v1", "NormalRandom", "0")
-    assert sorted(os.listdir(path)) == ["checkpoints", "config.yaml", "log.csv"]
+    assert sorted(os.listdir(path)) == [".lock", "checkpoints", "config.yaml", "log.csv"]
+    assert open(os.path.join(path, ".lock")).read() == ""  # released: it names no process
     assert "episode score" in out  # the terminal table
 
     config = read_config(path)
@@ -488,8 +489,38 @@ def test_path_without_config(capsys, tmp_path):
 def test_path_with_a_broken_config(capsys, run_copy):
     with open(os.path.join(run_copy, "config.yaml"), "w") as file:
         file.write("agent: [unclosed\n  : : :\n")
+    before = log_bytes(run_copy)
     code, _, err = run(capsys, ["--path", run_copy])
-    assert_one_line_error(code, err, "config.yaml")
+    assert_one_line_error(code, err, os.path.join(run_copy, "config.yaml"), "is not valid YAML (line 2, column")
+    assert log_bytes(run_copy) == before
+    with open(os.path.join(run_copy, "config.yaml"), "w") as file:
+        file.write("- a list\n- not a config\n")
+    code, _, err = run(capsys, ["--path", run_copy])
+    assert_one_line_error(code, err, "config.yaml holds a list, not a tonic_trl run config")
+
+
+@pytest.mark.parametrize("flags", [["--wandb"], ["--wandb", "offline"]])
+def test_wandb_without_the_wandb_package(capsys, monkeypatch, flags):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # `import wandb` raises ImportError
+    code, _, err = run(capsys, argv() + flags)
+    assert_one_line_error(code, err, "--wandb needs the wandb package", "pip install")
+    assert not os.path.exists("Pendulum-v1")
+
+
+def test_wandb_flags_without_wandb(capsys):
+    code, _, err = run(capsys, argv(wandb_group="sweep"))
+    assert_one_line_error(code, err, "--wandb_group is for W&B runs", "add --wandb")
+
+
+def test_a_run_that_another_process_trains_is_refused(capsys, run_copy):
+    from tonic_trl.train import run_lock
+    before = log_bytes(run_copy)
+    with run_lock(run_copy):  # as a process training it holds it
+        code, _, err = run(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000)])
+        assert_one_line_error(code, err, f"{run_copy} is being trained by another process (process {os.getpid()}")
+    assert log_bytes(run_copy) == before
+    run_ok(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000)])  # released: it resumes
+    assert column(read_log(run_copy), "train/steps") == [1000, 2000, 3000]
 
 
 def log_bytes(path):
@@ -514,23 +545,108 @@ def test_path_without_checkpoints(capsys, run_copy):
     assert_one_line_error(code, err, "no checkpoint")
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])
-def test_corrupt_checkpoint(capsys, run_copy, damage):
-    file_path = os.path.join(run_copy, "checkpoints", "step_2000.pt")
-    with open(file_path, "rb") as file:
+def damage_checkpoint(path, damage):
+    """Damages a checkpoint file as a crash, a disk or a user could."""
+    with open(path, "rb") as file:
         data = file.read()
-    damaged = {"garbage": b"this is not a checkpoint\x00\xff" * 10, "truncated": data[:len(data) // 2],
-               "empty": b""}[damage]
-    with open(file_path, "wb") as file:
-        file.write(damaged)
+    if damage in ("garbage", "truncated", "empty"):
+        damaged = {"garbage": b"this is not a checkpoint\x00\xff" * 10, "truncated": data[:len(data) // 2],
+                   "empty": b""}[damage]
+        with open(path, "wb") as file:
+            file.write(damaged)
+        return
+    state = torch.load(path, weights_only=True)
+    if damage == "newer version":
+        state["tonic_trl"] = "99.0.0"
+    elif damage == "another agent":
+        state["agent_class"] = "TD3"
+    elif damage == "another agent's state":  # the same class name, a state that does not fit
+        state["agent"] = {"actor": {"weight": torch.zeros(3)}}
+    torch.save(state, path)
+
+
+DAMAGES = {"garbage": "corrupt", "truncated": "corrupt", "empty": "corrupt",
+           "newer version": "written by tonic_trl 99.0.0, newer than this tonic_trl",
+           "another agent": "is from another agent (TD3, not NormalRandom)",
+           "another agent's state": "does not fit this agent"}
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_a_broken_last_checkpoint_falls_back_to_the_one_before(capsys, run_copy, damage):
+    file_path = os.path.join(run_copy, "checkpoints", "step_2000.pt")
+    damage_checkpoint(file_path, damage)
+    before = read_log(run_copy)
+    code, out, err = run(capsys, ["--path", run_copy])
+    assert code == 0, err
+    warnings = [line for line in out.splitlines() if line.startswith("Warning")]
+    assert len(warnings) == 1, out
+    for part in (file_path, DAMAGES[damage], "falling back", os.path.join(run_copy, "checkpoints", "step_1000.pt")):
+        assert part in warnings[0], (part, warnings[0])
+    assert "Traceback" not in out + err
+    # Step 1000 on again, exactly: the same rows as the run before its checkpoint broke.
+    assert without_time(read_log(run_copy)) == without_time(before)
+    assert read_config(run_copy)["resumes"][0]["checkpoint"].endswith("step_1000.pt")
+    assert checkpoint.load(file_path)["trainer"]["steps"] == 2000  # written again, intact
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_a_broken_checkpoint_asked_for_by_step_gives_one_line(capsys, run_copy, damage):
+    file_path = os.path.join(run_copy, "checkpoints", "step_2000.pt")
+    damage_checkpoint(file_path, damage)
     before, config_before = log_bytes(run_copy), read_config(run_copy)
-    code, _, err = run(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000)])
-    assert_one_line_error(code, err, "step_2000.pt", "corrupt")
+    code, _, err = run(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000), "--checkpoint", "2000"])
+    assert_one_line_error(code, err, file_path, DAMAGES[damage])
     assert log_bytes(run_copy) == before
     assert read_config(run_copy) == config_before  # no resume recorded
     assert checkpoint_names(run_copy) == ["step_1000.pt", "step_2000.pt"]
-    # An intact older checkpoint still resumes.
-    run_ok(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000), "--checkpoint", "1000"])
+
+
+def test_no_usable_checkpoint_gives_one_line(capsys, run_copy):
+    for step, damage in ((1000, "truncated"), (2000, "newer version")):
+        damage_checkpoint(os.path.join(run_copy, "checkpoints", f"step_{step}.pt"), damage)
+    before = log_bytes(run_copy)
+    code, _, err = run(capsys, ["--path", run_copy, "--trainer", trainer(steps=3000)])
+    assert_one_line_error(code, err, "no usable checkpoint in", os.path.join(run_copy, "checkpoints"),
+                          "step_2000.pt", "newer than", "1 older one")
+    assert log_bytes(run_copy) == before
+
+
+KILL_DURING_SAVE = """
+import os, signal
+_fsync = os.fsync
+def fsync(fd):  # kill -9 halfway through writing the step-2000 checkpoint
+    if "step_2000" in os.readlink(f"/proc/self/fd/{fd}"):
+        os.ftruncate(fd, os.fstat(fd).st_size // 2)
+        os.kill(os.getpid(), signal.SIGKILL)
+    _fsync(fd)
+os.fsync = fsync
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/fd")
+def test_kill_during_a_checkpoint_save_resumes_from_the_one_before(capsys, finished_run, tmp_path):
+    """A process killed (SIGKILL) while writing step_2000.pt: only a temporary file is left, which
+    the resume removes with one line, and the run goes on from step 1000 exactly."""
+    killed = subprocess.run([sys.executable, "-m", "tonic_trl.train", *argv(before_training=KILL_DURING_SAVE)],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert killed.returncode == -9, killed.stderr
+    path = os.path.join("Pendulum-v1", "NormalRandom", "0")
+    assert checkpoint.available_steps(path) == [1000]
+    (temporary,) = checkpoint.half_written(path)
+    assert os.path.basename(temporary).startswith(".tmp-") and temporary.endswith("step_2000.pt")
+    assert column(read_log(path), "train/steps") == [1000, 2000]  # the row came before the save
+    out = run_ok(capsys, ["--path", path])
+    warnings = [line for line in out.splitlines() if line.startswith("Warning")]
+    assert len(warnings) == 1 and temporary in warnings[0] and "killed while saving" in warnings[0], out
+    assert not checkpoint.half_written(path)
+    assert without_time(read_log(path)) == without_time(read_log(finished_run))
+    assert checkpoint_names(path) == ["step_1000.pt", "step_2000.pt"]
+
+
+def test_checkpoints_record_the_version_and_the_agent(finished_run):
+    state = checkpoint.load(os.path.join(finished_run, "checkpoints", "step_2000.pt"))
+    assert state["tonic_trl"] == tonic_trl.__version__ and state["agent_class"] == "NormalRandom"
+    assert checkpoint.release("0.10.2rc1") == (0, 10, 2) > checkpoint.release("0.9")
 
 
 def test_same_command_twice_is_refused(capsys):
@@ -679,7 +795,8 @@ def test_checkpoint_load_checks_the_format(tmp_path):
         checkpoint.load(str(tmp_path / "list.pt"))
     state = {"format": checkpoint.FORMAT, "agent": {"w": torch.arange(3)}, "trainer": {"steps": 5}}
     checkpoint.save(state, str(tmp_path / "checkpoints" / "step_5.pt"))
-    assert_same(checkpoint.load(str(tmp_path / "checkpoints" / "step_5.pt")), state)
+    assert_same(checkpoint.load(str(tmp_path / "checkpoints" / "step_5.pt")),
+                {**state, "tonic_trl": tonic_trl.__version__})
     assert checkpoint.available_steps(str(tmp_path)) == [5]
     assert not [name for name in os.listdir(tmp_path / "checkpoints") if name.startswith(".tmp")]
 
@@ -688,6 +805,9 @@ def test_malicious_checkpoint_from_the_command_line(capsys, run_copy, tmp_path):
     marker = tmp_path / "code_ran"
     torch.save({"format": checkpoint.FORMAT, "agent": Payload(str(marker))},
                os.path.join(run_copy, "checkpoints", "step_3000.pt"))
-    code, _, err = run(capsys, ["--path", run_copy])
+    code, _, err = run(capsys, ["--path", run_copy, "--checkpoint", "3000"])
     assert_one_line_error(code, err, "step_3000.pt")
+    assert not marker.exists()
+    code, out, err = run(capsys, ["--path", run_copy])  # the last one: skipped, with a warning
+    assert code == 0 and "step_3000.pt" in out and "falling back" in out, out + err
     assert not marker.exists()

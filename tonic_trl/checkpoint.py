@@ -1,11 +1,16 @@
-"""Checkpoint files: `checkpoints/step_<N>.pt`, written atomically, loaded without running code."""
+"""Checkpoint files: `checkpoints/step_<N>.pt`, written atomically, loaded without running code.
+
+Each file records the tonic_trl version that wrote it and the agent's class, so that a
+checkpoint from a newer tonic_trl or from another agent is refused with a line naming it.
+"""
 
 import os
 import re
 
 import torch
 
-from tonic_trl.files import atomic_torch_save
+from tonic_trl import __version__
+from tonic_trl.files import TEMPORARY_PREFIX, atomic_torch_save
 
 FORMAT = 1
 _NAME = re.compile(r"^step_(\d+)(\..*)?$")
@@ -34,13 +39,20 @@ def path_for(run_path, step):
 
 def find(run_path, checkpoint="last"):
     """The file of `checkpoint` ('last', 'none' or a step); None for 'none'."""
+    candidates = candidates_for(run_path, checkpoint)
+    return candidates[0] if candidates else None
+
+
+def candidates_for(run_path, checkpoint="last"):
+    """The files to try for `checkpoint`, best first: for 'last', every checkpoint from the
+    newest back (a broken last one falls back to the one before); for a step, that one."""
     if checkpoint in (None, "none"):
-        return None
+        return []
     steps = available_steps(run_path)
     if checkpoint == "last":
         if not steps:
             raise CheckpointError(f"no checkpoint in {folder(run_path)}")
-        return path_for(run_path, steps[-1])
+        return [path_for(run_path, step) for step in reversed(steps)]
     try:
         step = int(checkpoint)
     except ValueError:
@@ -48,12 +60,21 @@ def find(run_path, checkpoint="last"):
     if step not in steps:
         listed = ", ".join(map(str, steps)) or "none"
         raise CheckpointError(f"no checkpoint at step {step} in {folder(run_path)} (available: {listed})")
-    return path_for(run_path, step)
+    return [path_for(run_path, step)]
+
+
+def half_written(run_path):
+    """Temporary files left by a process killed while it saved a checkpoint."""
+    directory = folder(run_path)
+    if not os.path.isdir(directory):
+        return []
+    return sorted(os.path.join(directory, name) for name in os.listdir(directory)
+                  if name.startswith(TEMPORARY_PREFIX))
 
 
 def save(state, path, replace=False):
     """Writes `state` atomically; with `replace`, deletes the run's older step_* files after."""
-    atomic_torch_save({"format": FORMAT, **state}, path)
+    atomic_torch_save({"format": FORMAT, "tonic_trl": __version__, **state}, path)
     if replace:
         directory = os.path.dirname(path)
         for name in os.listdir(directory):
@@ -61,8 +82,15 @@ def save(state, path, replace=False):
                 os.remove(os.path.join(directory, name))
 
 
-def load(path):
-    """Reads a checkpoint with `weights_only=True`: a file can hold data, never code."""
+def release(version):
+    """'1.2.3rc1' -> (1, 2, 3): the release numbers, for comparing versions."""
+    match = re.match(r"\s*v?(\d+(?:\.\d+)*)", str(version))
+    return tuple(int(part) for part in match.group(1).split(".")) if match else ()
+
+
+def load(path, agent_class=None):
+    """Reads a checkpoint with `weights_only=True`: a file can hold data, never code. Refuses
+    one written by a newer tonic_trl, or (with `agent_class`, a class name) by another agent."""
     if not os.path.isfile(path):
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
@@ -72,4 +100,11 @@ def load(path):
                               f"({type(error).__name__})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a tonic_trl checkpoint (format {FORMAT})")
+    written_by = state.get("tonic_trl")
+    if written_by is not None and release(written_by) > release(__version__):
+        raise CheckpointError(f"checkpoint {path} was written by tonic_trl {written_by}, newer than this "
+                              f"tonic_trl {__version__}: upgrade tonic_trl to resume from it")
+    saved_class = state.get("agent_class")
+    if agent_class is not None and saved_class is not None and saved_class != agent_class:
+        raise CheckpointError(f"checkpoint {path} is from another agent ({saved_class}, not {agent_class})")
     return state

@@ -8,6 +8,7 @@ import csv
 import datetime
 import io
 import os
+import secrets
 import sys
 import time
 
@@ -16,6 +17,29 @@ import tqdm
 import yaml
 
 from tonic_trl.files import atomic_write_text
+
+
+WANDB_RUN_FILE = "wandb.yaml"  # in the run folder: the W&B run's id and settings, for resumes
+_WANDB_IDENTITY = ("id", "project", "entity", "group", "name")
+
+
+class WandbError(RuntimeError):
+    """W&B could not start or continue the run; the message says which and why."""
+
+
+def stored_wandb_run(path):
+    """The W&B run recorded in a run folder ({id, mode, project, ...}), or None."""
+    file = os.path.join(os.fspath(path), WANDB_RUN_FILE)
+    try:
+        with open(file) as handle:
+            record = yaml.safe_load(handle)
+    except FileNotFoundError:
+        return None
+    except (OSError, yaml.YAMLError) as error:
+        raise WandbError(f"{file} is unreadable ({type(error).__name__}): fix or delete it") from None
+    if not isinstance(record, dict) or not record.get("id"):
+        raise WandbError(f"{file} does not name a W&B run id: fix or delete it")
+    return record
 
 
 def _colour(text, code, stream):
@@ -80,6 +104,7 @@ class Logger:
         self._start_time = time.monotonic()
         self._steps_origin = None
         self._wandb_run = None
+        self._wandb_last_step = None  # the last step W&B got, kept in wandb.yaml
 
         # Check before writing anything, so a refused run leaves the old one untouched.
         exists = os.path.exists(self.csv_path) and os.path.getsize(self.csv_path) > 0
@@ -94,15 +119,39 @@ class Logger:
             atomic_write_text(os.path.join(self.path, "config.yaml"),
                               yaml.safe_dump(config, sort_keys=True))
         if wandb:
-            try:
-                import wandb as wandb_module
-            except ImportError:
-                raise ImportError("wandb logging was asked for but wandb is not installed: "
-                                  "pip install wandb") from None
-            # Absolute: wandb's service process may run in another working directory.
-            kwargs = {"config": config, "dir": os.path.abspath(self.path)}
-            kwargs.update({} if wandb is True else dict(wandb))
+            self._start_wandb({} if wandb is True else dict(wandb), config, resume)
+
+    def _start_wandb(self, settings, config, resume):
+        """Starts the W&B run, or continues the run folder's one (its id is in wandb.yaml)."""
+        try:
+            import wandb as wandb_module
+        except ImportError:
+            raise ImportError("wandb logging was asked for but wandb is not installed: "
+                              "pip install wandb") from None
+        stored = stored_wandb_run(self.path) if resume else None
+        mode = settings.pop("mode", None) or os.environ.get("WANDB_MODE") or "online"
+        # Absolute: wandb's service process may run in another working directory.
+        kwargs = {"config": config, "dir": os.path.abspath(self.path), **settings, "mode": mode}
+        if stored is not None:  # the same run: its identity can't change
+            kwargs.update({key: stored[key] for key in _WANDB_IDENTITY if stored.get(key) is not None})
+            # "must" fails where the server has not seen the run, as after an offline start.
+            kwargs["resume"] = "must" if mode == stored.get("mode") == "online" else "allow"
+            self._wandb_last_step = stored.get("last_step")
+        else:
+            kwargs["id"] = secrets.token_hex(6)  # not the seeded global generators
+        self._wandb_record = {key: kwargs.get(key) for key in _WANDB_IDENTITY}
+        self._wandb_record["mode"] = mode
+        self._save_wandb_record()  # before init: a run killed during init keeps its id
+        try:
             self._wandb_run = wandb_module.init(**kwargs)
+        except Exception as error:
+            text = str(error).strip().splitlines()
+            raise WandbError(f"W&B could not start run {kwargs['id']} ({mode}): {type(error).__name__}: "
+                             f"{text[0] if text else ''}") from None
+
+    def _save_wandb_record(self):
+        record = dict(self._wandb_record, last_step=self._wandb_last_step)
+        atomic_write_text(os.path.join(self.path, WANDB_RUN_FILE), yaml.safe_dump(record, sort_keys=True))
 
     def _read_existing_header(self, resume_step=None):
         """Reads the header of an existing log. With `resume_step`, rows logged after that
@@ -173,7 +222,14 @@ class Logger:
         if self._wandb_run is not None:
             logged = {key: value for key, value in row.items() if value is not None}
             steps = logged.get("train/steps")
-            self._wandb_run.log(logged, step=None if steps is None else int(steps))
+            steps = None if steps is None else int(steps)
+            # After a resume, the rows W&B already got (past the checkpoint, logged again
+            # identically) are not sent twice: W&B's steps only go forward.
+            if steps is None or self._wandb_last_step is None or steps > self._wandb_last_step:
+                self._wandb_run.log(logged, step=steps)
+                if steps is not None:
+                    self._wandb_last_step = steps
+                    self._save_wandb_record()
         self._values, self._stats = {}, {}
         return row
 

@@ -88,27 +88,29 @@ def source_commit(folder):
     return commit + ("+changes" if changed else "")
 
 
+WANDB_MODES = ("online", "offline", "off")
+
+
 def train(header=None, agent=None, environment=None, test_environment=None, trainer=None,
           before_training=None, after_training=None, parallel=1, sequential=1, seed=0, name=None,
-          environment_name=None, checkpoint_name="last", path=None, wandb=False, command=None):
-    """Everything `python -m tonic_trl.train` does, callable from Python."""
+          environment_name=None, checkpoint_name="last", path=None, wandb=None, wandb_project=None,
+          wandb_entity=None, wandb_group=None, command=None):
+    """Everything `python -m tonic_trl.train` does, callable from Python. `wandb` is
+    'online', 'offline', True (WANDB_MODE's mode, else online), 'off' (or False), or None: off for a new run, and for a
+    resume whatever the run used (its W&B run continues)."""
     arguments = dict(header=header, agent=agent, environment=environment, test_environment=test_environment,
                      trainer=trainer, before_training=before_training, after_training=after_training,
                      parallel=parallel, sequential=sequential, seed=seed, name=name,
                      environment_name=environment_name, checkpoint=checkpoint_name, path=path)
-    checkpoint_file, resume_path = None, None
+    candidates, resume_path, config = [], None, None
     if path is not None:
         config_file = os.path.join(path, "config.yaml")
         if not os.path.isfile(config_file):
             raise UserError(f"--path {path} has no config.yaml: not a tonic_trl run folder")
-        try:
-            with open(config_file) as file:
-                config = yaml.safe_load(file) or {}
-        except yaml.YAMLError as error:
-            raise UserError(f"{config_file} is not valid YAML: {_describe(error)}") from None
+        config = read_config(config_file)
         if agent is None and checkpoint_name != "none":
             try:
-                checkpoint_file = checkpoint.find(path, checkpoint_name)
+                candidates = checkpoint.candidates_for(path, checkpoint_name)
             except checkpoint.CheckpointError as error:
                 raise UserError(str(error)) from None
             resume_path = path
@@ -130,11 +132,22 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
     trainer = trainer or "tonic_trl.Trainer()"
     if int(parallel) < 1 or int(sequential) < 1:
         raise UserError(f"--parallel and --sequential must be at least 1, not {parallel} and {sequential}")
+    from tonic_trl.logger import Logger, WandbError
+    wandb_mode = _wandb_mode(wandb, resume_path)
+    wandb_flags = {"project": wandb_project, "entity": wandb_entity, "group": wandb_group}
+    if wandb_mode is None and any(value is not None for value in wandb_flags.values()):
+        used = next(flag for flag, value in wandb_flags.items() if value is not None)
+        raise UserError(f"--wandb_{used} is for W&B runs: add --wandb (or --wandb offline)")
+    if wandb_mode is not None:
+        _check_wandb_installed()
 
     scope = namespace()
-    execute("header", header, scope)
-    from tonic_trl.envs import distribute
-    with contextlib.ExitStack() as cleanup:  # envs, worker processes and wandb close on any exit
+    with contextlib.ExitStack() as cleanup:  # the lock, envs, worker processes and wandb close on any exit
+        if resume_path is not None:  # before anything reads the run: no other process trains it
+            cleanup.enter_context(run_lock(resume_path))
+            _remove_half_written(resume_path)
+        execute("header", header, scope)
+        from tonic_trl.envs import distribute
         environment_object = distribute(lambda: evaluate("environment", environment, scope), parallel, sequential)
         cleanup.callback(environment_object.close)
         test_environment_object = evaluate("test_environment", test_environment, scope)
@@ -149,6 +162,8 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         environment_name = environment_name or getattr(test_environment_object, "name", None) \
             or type(test_environment_object).__name__
         run_path = resume_path or os.path.join(environment_name, name, str(seed))
+        if resume_path is None:
+            cleanup.enter_context(run_lock(run_path))
         os.environ[RUN_PATH_VARIABLE] = os.path.abspath(run_path)
 
         seeding.seed_globals(seed)
@@ -157,24 +172,30 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         agent_object.initialize(environment_object.observation_spec, environment_object.action_spec,
                                 seed=seeding.agent_seed(seed))
 
-        config = {**arguments, "resolved": {
-            "agent": agent, "environment": environment, "test_environment": test_environment,
-            "trainer": trainer, "header": header, "name": name, "environment_name": environment_name,
-            "seed": seed, "parallel": parallel, "sequential": sequential,
-            "command": command or " ".join(sys.argv), "versions": versions()}}
-        from tonic_trl.logger import Logger
-        state = None
-        if checkpoint_file is not None:
-            try:
-                state = checkpoint.load(checkpoint_file)
-            except checkpoint.CheckpointError as error:
-                raise UserError(str(error)) from None
+        if resume_path is None:
+            config = {**arguments, "resolved": {
+                "agent": agent, "environment": environment, "test_environment": test_environment,
+                "trainer": trainer, "header": header, "name": name, "environment_name": environment_name,
+                "seed": seed, "parallel": parallel, "sequential": sequential,
+                "command": command or " ".join(sys.argv), "versions": versions()}}
+        checkpoint_file, state = None, None
+        if candidates:
+            workers = max(environment_object.batch_size.numel(), 1)
+            checkpoint_file, state = _first_usable(candidates, agent_object, workers)
+        wandb_settings = None
+        if wandb_mode is not None:
+            wandb_settings = {"mode": None if wandb_mode == "default" else wandb_mode, "config": config, "name": f"{environment_name}/{name}/{seed}",
+                              "group": f"{environment_name}/{name}",
+                              **{key: value for key, value in wandb_flags.items() if value is not None}}
         try:
             logger = Logger(run_path, config=None if resume_path else config, resume=resume_path is not None,
-                            resume_step=None if state is None else state.get("trainer", {}).get("steps"), wandb=wandb)
+                            resume_step=None if state is None else state.get("trainer", {}).get("steps"),
+                            wandb=wandb_settings)
         except FileExistsError:
             raise UserError(f"{run_path} already holds a run: resume it with --path {run_path}, "
                             "or pick another --name or --seed") from None
+        except WandbError as error:
+            raise UserError(str(error)) from None
         cleanup.callback(logger.close)
         trainer_object.initialize(agent_object, environment_object, test_environment_object, logger, run_path)
         if state is not None:
@@ -196,11 +217,122 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
     return run_path
 
 
+def read_config(config_file):
+    """A run's config.yaml as a dict; a file edited into invalid YAML is a UserError naming it."""
+    try:
+        with open(config_file) as file:
+            config = yaml.safe_load(file)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        problem = getattr(error, "problem", None) or type(error).__name__
+        raise UserError(f"{config_file} is not valid YAML{where}: {problem}; fix it or restore it") from None
+    except OSError as error:
+        raise UserError(f"can't read {config_file}: {error.strerror or error}") from None
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise UserError(f"{config_file} holds a {type(config).__name__}, not a tonic_trl run config")
+    return config
+
+
+def _first_usable(candidates, agent, workers):
+    """The first checkpoint among `candidates` (newest first) that loads into this agent and
+    env layout; each one skipped gets a one-line warning naming it and why."""
+    from tonic_trl.logger import Logger
+    problems = []
+    for index, file in enumerate(candidates):
+        try:
+            state = checkpoint.load(file, agent_class=type(agent).__name__)
+            saved = state.get("trainer", {}).get("scores")
+            if saved is not None and len(saved) != workers:
+                raise checkpoint.CheckpointError(f"checkpoint {file} has {len(saved)} workers, this run {workers}")
+            try:  # a trial: run() loads it again, after the collector's first policy call
+                agent.load_state_dict(state["agent"])
+            except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as error:
+                raise checkpoint.CheckpointError(f"checkpoint {file} does not fit this agent: "
+                                                 f"{_describe(error)}") from None
+        except checkpoint.CheckpointError as error:
+            problems.append(str(error))
+            if index + 1 < len(candidates):
+                Logger.warning(f"{error}; falling back to the checkpoint before it, {candidates[index + 1]}")
+            continue
+        return file, state
+    if len(problems) == 1:
+        raise UserError(problems[0])
+    raise UserError(f"no usable checkpoint in {os.path.dirname(candidates[0])}: {problems[0]} "
+                    f"(and the {len(problems) - 1} older one(s) as well)")
+
+
+def _remove_half_written(run_path):
+    from tonic_trl.logger import Logger
+    for file in checkpoint.half_written(run_path):
+        os.remove(file)
+        Logger.warning(f"removed {file}, a checkpoint whose writing was interrupted (the run was killed "
+                       "while saving it)")
+
+
+@contextlib.contextmanager
+def run_lock(run_path):
+    """Holds an exclusive lock on the run folder (its `.lock` file) while a process trains
+    it; a second process is refused with one line. The OS drops the lock when the holder
+    dies, even on kill -9, so a stale lock never blocks a resume."""
+    try:
+        import fcntl
+    except ImportError:  # no fcntl (Windows): no lock
+        yield
+        return
+    os.makedirs(run_path, exist_ok=True)
+    lock_file = os.path.join(run_path, ".lock")
+    with open(lock_file, "a+") as file:
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            file.seek(0)
+            holder = file.read().strip()
+            raise UserError(f"{run_path} is being trained by another process{f' ({holder})' if holder else ''}: "
+                            "wait for it to end or stop it") from None
+        file.seek(0)
+        file.truncate()
+        file.write(f"process {os.getpid()} on {platform.node()}\n")
+        file.flush()
+        try:
+            yield
+        finally:
+            file.truncate(0)
+            fcntl.flock(file, fcntl.LOCK_UN)
+
+
+def _wandb_mode(wandb, resume_path):
+    """'online', 'offline', 'default' (WANDB_MODE's, else online) or None (no W&B)."""
+    if wandb is True:
+        return "default"
+    if wandb is None and resume_path is not None:
+        from tonic_trl.logger import WandbError, stored_wandb_run
+        try:
+            stored = stored_wandb_run(resume_path)
+        except WandbError as error:
+            raise UserError(str(error)) from None
+        return None if stored is None else stored.get("mode", "online")
+    if wandb in (None, False, "off"):
+        return None
+    if wandb not in WANDB_MODES:
+        raise UserError(f"--wandb {wandb!r}: choose online, offline or off")
+    return wandb
+
+
+def _check_wandb_installed():
+    try:
+        import wandb  # noqa: F401
+    except ImportError:
+        raise UserError("--wandb needs the wandb package, which is not installed: "
+                        "pip install -e '.[wandb]' (or pip install wandb)") from None
+
+
 def _record_resume(run_path, checkpoint_file, command):
     from tonic_trl.files import atomic_write_text
     config_file = os.path.join(run_path, "config.yaml")
-    with open(config_file) as file:
-        config = yaml.safe_load(file) or {}
+    config = read_config(config_file)
     config.setdefault("resumes", []).append({"checkpoint": checkpoint_file,
                                              "command": command or " ".join(sys.argv)})
     atomic_write_text(config_file, yaml.safe_dump(config, sort_keys=True))
@@ -222,7 +354,13 @@ def parser():
     parser.add_argument("--environment_name")
     parser.add_argument("--checkpoint", default="last")
     parser.add_argument("--path")
-    parser.add_argument("--wandb", action="store_true", help="also log to Weights & Biases")
+    parser.add_argument("--wandb", nargs="?", const=True, choices=WANDB_MODES,
+                        help="also log to Weights & Biases: online, offline (no network; `wandb sync` "
+                             "later) or off; without a value, WANDB_MODE's or online. A resume continues "
+                             "the run's W&B run")
+    parser.add_argument("--wandb_project", help="W&B project (default: W&B's own, or WANDB_PROJECT)")
+    parser.add_argument("--wandb_entity", help="W&B entity, a user or team (default: W&B's own)")
+    parser.add_argument("--wandb_group", help="W&B group (default: <environment_name>/<name>, a run's seeds)")
     return parser
 
 

@@ -235,7 +235,7 @@ class Trainer:
         checkpoint.save({
             "agent": self.agent.state_dict(), "trainer": self.state_dict(),
             "rng": seeding.global_rng_state(), "env": _env_state(self.environment),
-            "test_env": _env_state(self.test_environment),
+            "test_env": _env_state(self.test_environment), "agent_class": type(self.agent).__name__,
             "logger": self.logger.state_dict() if self.logger is not None else None,
         }, path, replace=self.replace_checkpoint)
         self._call_hooks("checkpoint", path=path)
