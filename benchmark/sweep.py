@@ -44,6 +44,7 @@ OK, FAILED, BAD_INPUT, INTERRUPTED = 0, 1, 2, 130
 SCORE = "test/episode_score/mean"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DISCARDED = os.path.join(".sweep", "discarded")
+LOCKS = os.path.join(".sweep", "locks")
 
 _IDENTIFIER = re.compile(r"^[A-Za-z_]\w*$")
 _ENV_NAME = re.compile(r"^[\w.:/-]+$")  # no brackets, quotes or spaces: a name, not a snippet
@@ -352,8 +353,54 @@ def execute(spec, registry=None):
         result["reason"] = (f"the root {root} does not exist on {result['node']}: it must be on storage that "
                             "every node shares, at the same path")
         return result
+    with run_lock(spec, registry) as waited:
+        if waited is None:
+            result["reason"] = "interrupted while it waited for another sweep to finish it"
+            return result
+        return _execute_locked(spec, registry, result, started, waited)
+
+
+def lock_path(spec):
+    return os.path.join(spec["root"], LOCKS, spec["rel"] + ".lock")
+
+
+@contextlib.contextmanager
+def run_lock(spec, registry=None, poll=1.0):
+    """Holds the run's lock in `<root>/.sweep/locks/` from its state check to its end, so that
+    two sweeps on one root never run the same run at once (the second waits, then finds it
+    complete). Gives the seconds waited, or None if the sweep was interrupted meanwhile. The
+    OS releases the lock of a process that dies, even on kill -9; on a shared file system it
+    needs working fcntl locks (NFSv4 has them)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock
+        yield 0.0
+        return
+    path = lock_path(spec)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    started = time.monotonic()
+    with open(path, "a+") as file:
+        while True:
+            try:
+                fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if registry is not None and registry.stopping:
+                    yield None
+                    return
+                time.sleep(poll)
+        try:
+            yield time.monotonic() - started
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
+
+
+def _execute_locked(spec, registry, result, started, waited):
+    root = spec["root"]
     action, detail = state_of(spec)
     result["action"] = action
+    if waited > 1:
+        result["waited"] = waited
     if action == "done":
         result.update(status="skipped", reason=detail)
         return result
@@ -369,8 +416,14 @@ def execute(spec, registry=None):
     if action == "resume":
         from tonic_trl.checkpoint import available_steps
         notes.append(f"resuming from step {available_steps(path)[-1]}")  # train drops log rows past it
+    if waited > 1:
+        notes.append(f"after waiting {waited:.0f} s for another sweep's run of it")
     threads = str(spec["threads"])
     environment = dict(os.environ, **{variable: threads for variable in THREAD_VARIABLES})
+    # The train process dies with this one (a lost Ray worker): its retry then resumes from
+    # the last checkpoint instead of racing an orphan for the run folder.
+    from tonic_trl.train import PARENT_VARIABLE
+    environment[PARENT_VARIABLE] = str(os.getpid())
     command = [sys.executable, *train_arguments(spec, action == "resume")]
     sweep_log = os.path.join(path, "sweep.log")
     with open(sweep_log, "a") as log:
@@ -450,16 +503,42 @@ def connect_ray(address):
         if not match:
             raise BadInput(f"--address {address!r} is not HOST:PORT (or ray://HOST:PORT, or auto)")
         try:
-            socket.create_connection((match.group(1), int(match.group(2))), timeout=5).close()
+            answered = answers_grpc(match.group(1), int(match.group(2)))
         except OSError as error:
             raise BadInput(f"cannot reach a Ray cluster at {address} ({error.strerror or error}): start one "
                            "with `ray start --head`, or check --address") from None
+        if not answered:  # else ray.init waits for it for minutes
+            raise BadInput(f"{address} accepts connections but does not answer as a Ray cluster (no gRPC "
+                           f"reply within {PROBE_SECONDS} s): check --address (the head's port, 6379 by default)")
     try:
         ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)
     except Exception as error:
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise BadInput(f"cannot connect to the Ray cluster at {address}: {message}") from None
     return ray
+
+
+PROBE_SECONDS = 10
+# An HTTP/2 client's first bytes: the connection preface, then an empty SETTINGS frame.
+_HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def answers_grpc(host, port, timeout=None):
+    """Whether host:port speaks gRPC, as Ray's head (GCS) and client server do: a gRPC server
+    answers an HTTP/2 client with a SETTINGS frame. Raises OSError when nothing listens."""
+    with socket.create_connection((host, port), timeout=5) as connection:
+        connection.settimeout(PROBE_SECONDS if timeout is None else timeout)
+        try:
+            connection.sendall(_HTTP2_HELLO)
+            header = b""
+            while len(header) < 9:  # a frame header: length (3 bytes), type, flags, stream id
+                chunk = connection.recv(9 - len(header))
+                if not chunk:
+                    return False
+                header += chunk
+        except (socket.timeout, ConnectionError):
+            return False
+    return header[3] == 4
 
 
 def run_ray(ray, specs, cpus, progress):
@@ -694,6 +773,9 @@ def main(argv=None):
             ray.shutdown()
 
     print(table(specs, agents, envs, seeds, args.score))
+    waited = [result for result in progress.results if result.get("waited")]
+    if waited:
+        print(f"{len(waited)} run(s) waited for another sweep that was running them")
     moved = [result["moved"] for result in progress.results if result.get("moved")]
     if moved:
         print(f"Moved {len(moved)} incomplete run(s) aside, under "

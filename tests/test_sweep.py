@@ -9,6 +9,7 @@ Runs are tiny (400 steps of Pendulum / MountainCar with a random agent); each is
 import glob
 import os
 import select
+import signal
 import shlex
 import socket
 import subprocess
@@ -245,6 +246,8 @@ BAD_INPUTS = {
     "missing argument": (["--environments"], "expected at least one argument"),
     "unreachable ray": (["--backend", "ray", "--address", "PORT"], "cannot reach a Ray cluster at 127.0.0.1:"),
     "ray not installed": (["--backend", "ray", "--address", "127.0.0.1:6379"], "pip install -e '.[ray]'"),
+    "silent ray address": (["--backend", "ray", "--address", "SILENT"],
+                           "accepts connections but does not answer as a Ray cluster (no gRPC reply within 1 s)"),
 }
 
 
@@ -256,6 +259,13 @@ def test_bad_input_gives_exit_2_and_one_line(tmp_path, capsys, monkeypatch, case
         extra = [f"127.0.0.1:{free_port()}" if word == "PORT" else word for word in extra]
     if case == "ray not installed":
         monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    if case == "silent ray address":  # a port that accepts connections and never answers
+        pytest.importorskip("ray", reason="the ray extra is not installed")
+        listener = socket.socket()
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        monkeypatch.setattr(sweep, "PROBE_SECONDS", 1)
+        extra = [f"127.0.0.1:{listener.getsockname()[1]}" if word == "SILENT" else word for word in extra]
     argv = ["--agents", "NormalRandom", "--environments", PENDULUM, "--trainer", TRAINER,
             "--root", str(tmp_path / "runs")]
     for flag in [word for word in extra if word.startswith("--")]:
@@ -315,6 +325,8 @@ def ray_head():
 def test_ray_backend_runs_the_sweep_as_ray_tasks(tmp_path, ray_head):
     """Through `python -m benchmark.sweep`, against the Ray instance at 127.0.0.1."""
     assert ray_head.startswith("127.0.0.1:")
+    host, port = ray_head.split(":")
+    assert sweep.answers_grpc(host, int(port))  # the probe that tells a silent port from Ray's head
     root = tmp_path / "runs"
     driver = subprocess.Popen([sys.executable, "-m", "benchmark.sweep",
                                *arguments(root, "--backend", "ray", "--address", ray_head, "--cpus-per-run", "1")],
@@ -337,3 +349,99 @@ def test_ray_backend_runs_the_sweep_as_ray_tasks(tmp_path, ray_head):
     # Each run was started by a Ray worker process, not by the driver.
     assert str(driver.pid) not in pids and len(pids) >= 1
     assert [line.split()[2] for line in out.splitlines()[1:]] == ["2/2", "2/2"], out
+
+
+# A run slow enough to be caught mid-run: the trainer sleeps after each checkpoint.
+SLOW_HEADER = """
+import time, tonic_trl
+class SlowTrainer(tonic_trl.Trainer):
+    def save(self):
+        path = super().save()
+        time.sleep(0.4)
+        return path
+"""
+SLOW_TRAINER = "SlowTrainer(steps=2000, epoch_steps=200, save_steps=200, test_episodes=1, show_progress=False)"
+SLOW_RUN = os.path.join("Pendulum-v1", "NormalRandom", "0")
+
+
+def slow_arguments(root, *extra):
+    return ["--header", SLOW_HEADER, "--agents", "NormalRandom", "--environments", PENDULUM, "--seeds", "0",
+            "--trainer", SLOW_TRAINER, "--root", str(root), *extra]
+
+
+def sweep_processes(path):
+    """The pids of the sweep processes (local or Ray workers) that started the run, in order."""
+    log = (path / "sweep.log").read_text()
+    return [line.split("(sweep process ")[1].split(")")[0] for line in log.splitlines()
+            if line.startswith("==== ") and "(sweep process " in line]
+
+
+def test_ray_retries_a_lost_worker_and_the_run_resumes_from_its_checkpoint(tmp_path, ray_head, capsys):
+    """kill -9 of the Ray worker process running a run (its train process dies with it):
+    Ray retries the task, which resumes the run from its last checkpoint; the final log
+    equals the one of an uninterrupted run."""
+    reference_root = tmp_path / "reference"
+    code, out, err = run(capsys, slow_arguments(reference_root))
+    assert code == 0, out + err
+    root = tmp_path / "runs"
+    driver = subprocess.Popen([sys.executable, "-m", "benchmark.sweep",
+                               *slow_arguments(root, "--backend", "ray", "--address", ray_head, "--cpus-per-run", "1")],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=RAY_LOCAL_ONLY)
+    path = root / SLOW_RUN
+    try:
+        from tonic_trl.checkpoint import available_steps
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not (available_steps(path) and available_steps(path)[-1] >= 400):
+            assert driver.poll() is None, driver.communicate()
+            time.sleep(0.1)
+        killed = available_steps(path)[-1]
+        assert 400 <= killed < 2000, "the run ended before it could be killed"
+        (worker,) = sweep_processes(path)
+        os.kill(int(worker), signal.SIGKILL)
+        out, err = driver.communicate(timeout=400)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    assert driver.returncode == 0, out + err
+    first, second = sweep_processes(path)
+    assert first == worker and second != worker  # a new Ray worker ran the retry
+    log = (path / "sweep.log").read_text()
+    assert "resume: resuming from step" in log, log
+    config = yaml.safe_load((path / "config.yaml").read_text())
+    (resume,) = config["resumes"]  # resumed once, from a checkpoint past the one the kill found
+    assert int(resume["checkpoint"].rsplit("step_", 1)[1].split(".")[0]) >= killed
+    assert without_time(read_log(path)) == without_time(read_log(reference_root / SLOW_RUN))
+    assert [float(row["train/steps"]) for row in read_log(path)] == list(range(200, 2001, 200))
+
+
+def test_two_sweeps_on_one_root_run_each_run_once(tmp_path):
+    """Two sweeps started at once on the same root: the lock per run makes the second wait
+    for the first's runs and then skip them; nothing runs twice, every log is complete."""
+    root = tmp_path / "runs"
+    runs = [os.path.join(env, "NormalRandom", seed) for env in ("Pendulum-v1",) for seed in "01"]
+    argv = [arg for arg in slow_arguments(root, "--workers", "2")]
+    argv[argv.index("--seeds") + 1] = "0-1"
+    trainer = SLOW_TRAINER.replace("steps=2000", "steps=800")
+    argv[argv.index("--trainer") + 1] = trainer
+    sweeps = [subprocess.Popen([sys.executable, "-m", "benchmark.sweep", *argv], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = []
+    try:
+        for process in sweeps:
+            outputs.append(process.communicate(timeout=400))
+    finally:
+        for process in sweeps:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    for process, (out, err) in zip(sweeps, outputs):
+        assert process.returncode == 0, out + err
+    assert sum("waited for another sweep that was running them" in out for out, _ in outputs) >= 1, outputs
+    for rel in runs:
+        path = root / rel
+        assert len(sweep_processes(path)) == 1, (path / "sweep.log").read_text()  # started once
+        assert (path / "sweep.log").read_text().count("==== exit 0") == 1
+        assert [float(row["train/steps"]) for row in read_log(path)] == [200, 400, 600, 800]
+        assert "resumes" not in yaml.safe_load((path / "config.yaml").read_text())

@@ -364,7 +364,27 @@ def parser():
     return parser
 
 
+PARENT_VARIABLE = "TONIC_TRL_DIE_WITH_PARENT"  # a pid: set by benchmark/sweep.py
+
+
+def _die_with_parent():
+    """With PARENT_VARIABLE set, this process gets SIGKILL when its parent dies (Linux), as a
+    sweep's run does when its Ray worker is lost: no orphan keeps training the run folder."""
+    parent = os.environ.pop(PARENT_VARIABLE, None)
+    if parent is None or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(parent):  # it died before prctl
+        os._exit(1)
+
+
 def main(argv=None):
+    _die_with_parent()
     args = vars(parser().parse_args(argv))
     args["checkpoint_name"] = args.pop("checkpoint")
     from tonic_trl.trainer import TrainingError
