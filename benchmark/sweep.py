@@ -228,6 +228,11 @@ def train_arguments(spec, resume):
         arguments += ["--header", spec["header"]]
     if (spec["parallel"], spec["sequential"]) != (1, 1):
         arguments += ["--parallel", str(spec["parallel"]), "--sequential", str(spec["sequential"])]
+    if spec.get("wandb"):  # a resume continues the run's W&B run by itself
+        arguments += ["--wandb", spec["wandb"]]
+        for key in ("project", "entity"):
+            if spec.get(f"wandb_{key}"):
+                arguments += [f"--wandb_{key}", spec[f"wandb_{key}"]]
     return arguments
 
 
@@ -668,6 +673,10 @@ def parser():
         "--cpus-per-run on Ray)")
     add("--address", help="Ray cluster: HOST:PORT, ray://HOST:PORT or auto (default: auto)")
     add("--cpus-per-run", type=int, help="Ray CPUs reserved per run (default: --parallel)")
+    add("--wandb", nargs="?", const="online", choices=("online", "offline"),
+        help="log every run to Weights & Biases (grouped by env/agent: a group holds the seeds)")
+    add("--wandb_project", help="W&B project of the runs")
+    add("--wandb_entity", help="W&B entity (user or team) of the runs")
     add("--score", default=SCORE, help=f"log.csv column of the final table (default: {SCORE})")
     add("--dry-run", action="store_true", help="print the commands, one per line, and run nothing")
     return parser
@@ -676,6 +685,8 @@ def parser():
 def plan(args):
     if args.backend != "ray" and (args.address or args.cpus_per_run):
         raise BadInput("--address and --cpus-per-run are for --backend ray")
+    if (args.wandb_project or args.wandb_entity) and not args.wandb:
+        raise BadInput("--wandb_project and --wandb_entity are for W&B runs: add --wandb (or --wandb offline)")
     if args.backend == "ray" and args.workers:
         raise BadInput("--workers is for the local backend: on Ray, --cpus-per-run sets how many runs fit a node")
     for flag in ("parallel", "sequential", "workers", "threads", "cpus_per_run"):
@@ -703,7 +714,9 @@ def plan(args):
                               "agent": agent, "environment": env, "trainer": args.trainer,
                               "header": args.header, "parallel": args.parallel, "sequential": args.sequential,
                               "seed": seed, "name": agent_name, "environment_name": env_name,
-                              "max_steps": max_steps, "threads": threads, "stamp": stamp})
+                              "max_steps": max_steps, "threads": threads, "stamp": stamp,
+                              "wandb": args.wandb, "wandb_project": args.wandb_project,
+                              "wandb_entity": args.wandb_entity})
     states = [state_of(spec) for spec in specs]
     conflicts = [detail for action, detail in states if action == "conflict"]
     if conflicts:

@@ -209,6 +209,17 @@ def test_dry_run_prints_the_exact_commands_and_runs_nothing(tmp_path, capsys):
     assert not root.exists()
 
 
+def test_wandb_flags_reach_every_new_run(tmp_path, capsys):
+    code, out, err = run(capsys, arguments(tmp_path / "runs", "--dry-run", "--wandb", "offline",
+                                           "--wandb_project", "bench"))
+    assert code == 0, err
+    commands = [shlex.split(line.split(" && ", 1)[1]) for line in out.splitlines()]
+    assert len(commands) == 4
+    for words in commands:
+        flags = dict(zip(words[5::2], words[6::2]))
+        assert flags["--wandb"] == "offline" and flags["--wandb_project"] == "bench"
+
+
 def test_a_folder_holding_another_run_is_refused(tmp_path, capsys):
     root = tmp_path / "runs"
     path = root / "Pendulum-v1" / "NormalRandom" / "0"
@@ -243,6 +254,7 @@ BAD_INPUTS = {
     "bad seed": (["--seeds", "one"], "'one' is not a seed or a range"),
     "no workers": (["--workers", "0"], "--workers must be at least 1"),
     "address without ray": (["--address", "127.0.0.1:6379"], "--address and --cpus-per-run are for --backend ray"),
+    "wandb project without wandb": (["--wandb_project", "bench"], "--wandb_project and --wandb_entity are for W&B"),
     "missing argument": (["--environments"], "expected at least one argument"),
     "unreachable ray": (["--backend", "ray", "--address", "PORT"], "cannot reach a Ray cluster at 127.0.0.1:"),
     "ray not installed": (["--backend", "ray", "--address", "127.0.0.1:6379"], "pip install -e '.[ray]'"),
