@@ -97,7 +97,7 @@ def test_sweep_runs_skips_recomputes_and_resumes(tmp_path, capsys):
     assert f"# {lost_last}: resumes from step 200" in out
     assert f"# {no_checkpoint}: a log.csv but no checkpoint: it would be moved aside" in out
     assert f"# {intact}: complete (step 400), skipped" in out
-    assert not (root / ".sweep").exists()
+    assert not (root / ".sweep" / "discarded").exists()  # (.sweep/locks holds the runs' locks)
     os.rename(tmp_path / "checkpoints", no_checkpoint / "checkpoints")
 
     code, out, err = run(capsys, arguments(root))
