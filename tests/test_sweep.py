@@ -457,3 +457,41 @@ def test_two_sweeps_on_one_root_run_each_run_once(tmp_path):
         assert (path / "sweep.log").read_text().count("==== exit 0") == 1
         assert [float(row["train/steps"]) for row in read_log(path)] == [200, 400, 600, 800]
         assert "resumes" not in yaml.safe_load((path / "config.yaml").read_text())
+
+
+def test_a_killed_local_sweep_takes_its_trainings_with_it(tmp_path, capsys):
+    """kill -9 of a local sweep mid-run: its train process dies too (no orphan keeps the run
+    folder's lock), so the same command run again resumes the run, exactly."""
+    import fcntl
+    reference_root, root = tmp_path / "reference", tmp_path / "runs"
+    code, out, err = run(capsys, slow_arguments(reference_root))
+    assert code == 0, out + err
+    driver = subprocess.Popen([sys.executable, "-m", "benchmark.sweep", *slow_arguments(root)], cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    path = root / SLOW_RUN
+    try:
+        from tonic_trl.checkpoint import available_steps
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not (available_steps(path) and available_steps(path)[-1] >= 400):
+            assert driver.poll() is None
+            time.sleep(0.1)
+        assert 400 <= available_steps(path)[-1] < 2000, "the run ended before it could be killed"
+        driver.kill()
+    finally:
+        driver.kill()
+        driver.wait()
+    with open(path / ".lock") as lock:  # free once the train process is gone
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the train process outlived its killed sweep"
+                time.sleep(0.1)
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    steps = [float(row["train/steps"]) for row in read_log(path)]
+    assert steps[-1] < 2000  # it did not go on training
+    code, out, err = run(capsys, slow_arguments(root))
+    assert code == 0 and "1 to resume" in err, out + err
+    assert without_time(read_log(path)) == without_time(read_log(reference_root / SLOW_RUN))
