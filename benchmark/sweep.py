@@ -44,6 +44,7 @@ OK, FAILED, BAD_INPUT, INTERRUPTED = 0, 1, 2, 130
 SCORE = "test/episode_score/mean"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DISCARDED = os.path.join(".sweep", "discarded")
+LOCKS = os.path.join(".sweep", "locks")
 
 _IDENTIFIER = re.compile(r"^[A-Za-z_]\w*$")
 _ENV_NAME = re.compile(r"^[\w.:/-]+$")  # no brackets, quotes or spaces: a name, not a snippet
@@ -227,6 +228,11 @@ def train_arguments(spec, resume):
         arguments += ["--header", spec["header"]]
     if (spec["parallel"], spec["sequential"]) != (1, 1):
         arguments += ["--parallel", str(spec["parallel"]), "--sequential", str(spec["sequential"])]
+    if spec.get("wandb"):  # a resume continues the run's W&B run by itself
+        arguments += ["--wandb", spec["wandb"]]
+        for key in ("project", "entity"):
+            if spec.get(f"wandb_{key}"):
+                arguments += [f"--wandb_{key}", spec[f"wandb_{key}"]]
     return arguments
 
 
@@ -352,8 +358,54 @@ def execute(spec, registry=None):
         result["reason"] = (f"the root {root} does not exist on {result['node']}: it must be on storage that "
                             "every node shares, at the same path")
         return result
+    with run_lock(spec, registry) as waited:
+        if waited is None:
+            result["reason"] = "interrupted while it waited for another sweep to finish it"
+            return result
+        return _execute_locked(spec, registry, result, started, waited)
+
+
+def lock_path(spec):
+    return os.path.join(spec["root"], LOCKS, spec["rel"] + ".lock")
+
+
+@contextlib.contextmanager
+def run_lock(spec, registry=None, poll=1.0):
+    """Holds the run's lock in `<root>/.sweep/locks/` from its state check to its end, so that
+    two sweeps on one root never run the same run at once (the second waits, then finds it
+    complete). Gives the seconds waited, or None if the sweep was interrupted meanwhile. The
+    OS releases the lock of a process that dies, even on kill -9; on a shared file system it
+    needs working fcntl locks (NFSv4 has them)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock
+        yield 0.0
+        return
+    path = lock_path(spec)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    started = time.monotonic()
+    with open(path, "a+") as file:
+        while True:
+            try:
+                fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if registry is not None and registry.stopping:
+                    yield None
+                    return
+                time.sleep(poll)
+        try:
+            yield time.monotonic() - started
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
+
+
+def _execute_locked(spec, registry, result, started, waited):
+    root = spec["root"]
     action, detail = state_of(spec)
     result["action"] = action
+    if waited > 1:
+        result["waited"] = waited
     if action == "done":
         result.update(status="skipped", reason=detail)
         return result
@@ -369,8 +421,14 @@ def execute(spec, registry=None):
     if action == "resume":
         from tonic_trl.checkpoint import available_steps
         notes.append(f"resuming from step {available_steps(path)[-1]}")  # train drops log rows past it
+    if waited > 1:
+        notes.append(f"after waiting {waited:.0f} s for another sweep's run of it")
     threads = str(spec["threads"])
     environment = dict(os.environ, **{variable: threads for variable in THREAD_VARIABLES})
+    # The train process dies with this one (a lost Ray worker): its retry then resumes from
+    # the last checkpoint instead of racing an orphan for the run folder.
+    from tonic_trl.train import PARENT_VARIABLE
+    environment[PARENT_VARIABLE] = str(os.getpid())
     command = [sys.executable, *train_arguments(spec, action == "resume")]
     sweep_log = os.path.join(path, "sweep.log")
     with open(sweep_log, "a") as log:
@@ -450,16 +508,42 @@ def connect_ray(address):
         if not match:
             raise BadInput(f"--address {address!r} is not HOST:PORT (or ray://HOST:PORT, or auto)")
         try:
-            socket.create_connection((match.group(1), int(match.group(2))), timeout=5).close()
+            answered = answers_grpc(match.group(1), int(match.group(2)))
         except OSError as error:
             raise BadInput(f"cannot reach a Ray cluster at {address} ({error.strerror or error}): start one "
                            "with `ray start --head`, or check --address") from None
+        if not answered:  # else ray.init waits for it for minutes
+            raise BadInput(f"{address} accepts connections but does not answer as a Ray cluster (no gRPC "
+                           f"reply within {PROBE_SECONDS} s): check --address (the head's port, 6379 by default)")
     try:
         ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)
     except Exception as error:
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise BadInput(f"cannot connect to the Ray cluster at {address}: {message}") from None
     return ray
+
+
+PROBE_SECONDS = 10
+# An HTTP/2 client's first bytes: the connection preface, then an empty SETTINGS frame.
+_HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def answers_grpc(host, port, timeout=None):
+    """Whether host:port speaks gRPC, as Ray's head (GCS) and client server do: a gRPC server
+    answers an HTTP/2 client with a SETTINGS frame. Raises OSError when nothing listens."""
+    with socket.create_connection((host, port), timeout=5) as connection:
+        connection.settimeout(PROBE_SECONDS if timeout is None else timeout)
+        try:
+            connection.sendall(_HTTP2_HELLO)
+            header = b""
+            while len(header) < 9:  # a frame header: length (3 bytes), type, flags, stream id
+                chunk = connection.recv(9 - len(header))
+                if not chunk:
+                    return False
+                header += chunk
+        except (socket.timeout, ConnectionError):
+            return False
+    return header[3] == 4
 
 
 def run_ray(ray, specs, cpus, progress):
@@ -589,6 +673,10 @@ def parser():
         "--cpus-per-run on Ray)")
     add("--address", help="Ray cluster: HOST:PORT, ray://HOST:PORT or auto (default: auto)")
     add("--cpus-per-run", type=int, help="Ray CPUs reserved per run (default: --parallel)")
+    add("--wandb", nargs="?", const="online", choices=("online", "offline"),
+        help="log every run to Weights & Biases (grouped by env/agent: a group holds the seeds)")
+    add("--wandb_project", help="W&B project of the runs")
+    add("--wandb_entity", help="W&B entity (user or team) of the runs")
     add("--score", default=SCORE, help=f"log.csv column of the final table (default: {SCORE})")
     add("--dry-run", action="store_true", help="print the commands, one per line, and run nothing")
     return parser
@@ -597,6 +685,8 @@ def parser():
 def plan(args):
     if args.backend != "ray" and (args.address or args.cpus_per_run):
         raise BadInput("--address and --cpus-per-run are for --backend ray")
+    if (args.wandb_project or args.wandb_entity) and not args.wandb:
+        raise BadInput("--wandb_project and --wandb_entity are for W&B runs: add --wandb (or --wandb offline)")
     if args.backend == "ray" and args.workers:
         raise BadInput("--workers is for the local backend: on Ray, --cpus-per-run sets how many runs fit a node")
     for flag in ("parallel", "sequential", "workers", "threads", "cpus_per_run"):
@@ -624,7 +714,9 @@ def plan(args):
                               "agent": agent, "environment": env, "trainer": args.trainer,
                               "header": args.header, "parallel": args.parallel, "sequential": args.sequential,
                               "seed": seed, "name": agent_name, "environment_name": env_name,
-                              "max_steps": max_steps, "threads": threads, "stamp": stamp})
+                              "max_steps": max_steps, "threads": threads, "stamp": stamp,
+                              "wandb": args.wandb, "wandb_project": args.wandb_project,
+                              "wandb_entity": args.wandb_entity})
     states = [state_of(spec) for spec in specs]
     conflicts = [detail for action, detail in states if action == "conflict"]
     if conflicts:
@@ -694,6 +786,9 @@ def main(argv=None):
             ray.shutdown()
 
     print(table(specs, agents, envs, seeds, args.score))
+    waited = [result for result in progress.results if result.get("waited")]
+    if waited:
+        print(f"{len(waited)} run(s) waited for another sweep that was running them")
     moved = [result["moved"] for result in progress.results if result.get("moved")]
     if moved:
         print(f"Moved {len(moved)} incomplete run(s) aside, under "
