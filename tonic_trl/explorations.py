@@ -20,6 +20,8 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from tonic_trl import seeding
+
 
 class NoActionNoise(TensorDictModuleBase):
     """Uniform actions until `start_steps`, then the policy's actions clipped to [-1, 1]
@@ -38,8 +40,7 @@ class NoActionNoise(TensorDictModuleBase):
         object.__setattr__(self, "policy", policy)  # by reference: its weights are the agent's
         self.action_size = action_size
         self.in_keys = list(dict.fromkeys([*self.in_keys, *policy.in_keys]))
-        self.generator = torch.Generator()
-        self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
+        self.generator = seeding.generator(seed)
         self.steps = 0
         return self
 

@@ -13,6 +13,14 @@ import torch
 _TRAIN_WORKERS, _TEST_ENV, _AGENT = 0, 1, 2
 
 
+def generator(seed=None):
+    """An own torch generator seeded with `seed` (a fresh random seed for None), so that a
+    module's noise never depends on other users of the global one (its state is checkpointed)."""
+    generator = torch.Generator()
+    generator.manual_seed(int(seed) if seed is not None else torch.seed())
+    return generator
+
+
 def derive(seed, *key):
     """A 32-bit seed from the stream (seed, *key); different keys never collide in practice."""
     sequence = np.random.SeedSequence(entropy=int(seed), spawn_key=key)

@@ -2,10 +2,13 @@
 
 import torch
 from torch import nn
+from torchrl.modules import ValueOperator
 from torchrl.envs.utils import ExplorationType
 
 from tonic_trl import losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
+from tonic_trl.agents.ddpg import build
+from tonic_trl.losses.common import distribution, gaussian, log_prob
 
 
 def default_model(observation_size, action_size):
@@ -18,8 +21,8 @@ def default_model(observation_size, action_size):
         return models.Network(models.ObservationEncoder(normalizer), torso, head)
 
     return models.ActorCritic(
-        actor=network(models.DetachedScaleGaussianPolicyHead(64, action_size)),
-        critic=network(models.ValueHead(64)), observation_normalizer=normalizer)
+        actor=models.GaussianActor(network(models.DetachedScaleGaussianPolicyHead(64, action_size))),
+        critic=ValueOperator(network(models.ValueHead(64)), in_keys=["observation"]), observation_normalizer=normalizer)
 
 
 def _stack(prefix, outputs):
@@ -27,20 +30,20 @@ def _stack(prefix, outputs):
     one store per iteration did); a loss_* entry is logged as "loss"."""
     keys = outputs[0].keys()
     return {f"{prefix}/{'loss' if key.startswith('loss') else key}":
-            torch.stack([output.get(key) for output in outputs]) for key in keys}
+            torch.stack([output[key] for output in outputs]) for key in keys}
 
 
 class A2C(Agent):
     """Advantage Actor Critic (aka Vanilla Policy Gradient), https://arxiv.org/abs/1602.01783.
 
     Each segment: one actor step on the full batch, then `batch_iterations` (80) critic steps.
-    Overrides, as in Tonic: `model(observation_size, action_size)` returns an ActorCritic;
-    `actor_loss(actor)` / `critic_loss(critic)` return LossModules; `actor_optimizer(params)` /
-    `critic_optimizer(params)` return optimizers; `replay` is a Segment.
+    Overrides, as in Tonic: `model` is a `models.ActorCritic` (a ProbabilisticActor over a
+    Gaussian and a ValueOperator writing "state_value") or `model(observation_size,
+    action_size)` builds one; `actor_loss(actor)` / `critic_loss(critic)` return LossModules;
+    `actor_optimizer(params)` / `critic_optimizer(params)` return optimizers; `replay` is a Segment.
     """
 
     test_exploration = ExplorationType.RANDOM  # Tonic tests on-policy agents with sampled actions
-    actor_keys = ("observation", "action", "advantage", "action_log_prob")
 
     def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
                  actor_optimizer=None, critic_optimizer=None):
@@ -59,9 +62,11 @@ class A2C(Agent):
         seed = 0 if seed is None else seed
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(seeding.derive(seed, 0))
-            self.model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
-        self.policy = models.GaussianPolicy(self.model.actor, seeding.derive(seed, 1))
-        self.test_policy = models.GaussianPolicy(self.model.actor, seeding.derive(seed, 2))
+            self.model = build(self.model, observation_spec["observation"].shape[-1], action_spec.shape[-1])
+        actor = self.model.actor
+        own = isinstance(actor, models.GaussianActor)  # which draws from its own generators
+        self.policy = actor.acting(seeding.derive(seed, 1)) if own else actor
+        self.test_policy = actor.acting(seeding.derive(seed, 2)) if own else actor
         self.replay.initialize(seeding.derive(seed, 3))
         self.actor_loss = self.actor_loss(self.model.actor)
         self.critic_loss = self.critic_loss(self.model.critic)
@@ -70,41 +75,39 @@ class A2C(Agent):
 
     def update(self, batch, steps):
         normalizer = self.model.observation_normalizer
-        normalizer.record(batch.get("observation"))  # the acted-on observations
+        if normalizer is not None:
+            normalizer.record(batch.get("observation"))  # the acted-on observations
         with torch.no_grad():  # the networks and normalizer as they were during collection
-            loc, scale = self.model.actor(batch.get("observation"))
-            log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
-            batch.update({"loc": loc, "scale": scale, "action_log_prob": log_prob})
-            values = self.model.critic(batch.get("observation"))
-            next_values = self.model.critic(batch.get(("next", "observation")))
+            policy = distribution(self.model.actor, batch)
+            gaussian_policy = gaussian(policy)
+            batch.update({"loc": gaussian_policy.loc, "scale": gaussian_policy.scale,
+                          "action_log_prob": log_prob(policy, batch.get("action"))})
+            values = self.critic_loss.values(batch)
+            next_values = self.critic_loss.values(batch.get("next"))
         self.replay.store(batch)
         self.replay.compute_returns(values, next_values)
         # Tonic skips actor steps when every advantage is 0 (an Adam step is not a no-op then).
         self._train_actor = bool(batch.get("advantage").any())
         metrics = self._update_actor_critic()
-        normalizer.update()  # after all gradient steps, so the first segment uses the identity
+        if normalizer is not None:
+            normalizer.update()  # after all gradient steps, so the first segment uses the identity
         return metrics
 
     def _update_actor_critic(self):
-        batch = self.replay.get_full(*self.actor_keys)
-        actor = self._step(self.actor_loss, self.actor_optimizer, batch, self._train_actor)
+        actor = self._actor_step(self.replay.get_full(*self.actor_loss.in_keys))
         return {**_stack("actor", [actor]), **self._update_critic()}
 
     def _update_critic(self):
-        critic = [self._step(self.critic_loss, self.critic_optimizer, batch)
-                  for batch in self.replay.get("observation", "value_target")]
+        critic = [optimizers.step(self.critic_loss(batch), self.critic_optimizer)
+                  for batch in self.replay.get(*self.critic_loss.in_keys)]
         return {**_stack("critic", critic), "critic/iterations": len(critic)}
 
-    @staticmethod
-    def _step(loss_module, optimizer, batch, train=True):
-        """One gradient step on the loss_* entry of loss_module(batch); returns its outputs."""
-        with torch.set_grad_enabled(train):
-            output = loss_module(batch)
-        if train:
-            optimizer.zero_grad()
-            next(value for key, value in output.items() if key.startswith("loss")).backward()
-            optimizer.step()
-        return output.detach()
+    def _actor_step(self, batch):
+        """A gradient step of the actor; without one (every advantage 0) just its loss's metrics."""
+        if self._train_actor:
+            return optimizers.step(self.actor_loss(batch), self.actor_optimizer)
+        with torch.no_grad():
+            return dict(self.actor_loss(batch).items())
 
     def stateful(self):
         return {"model": self.model, "actor_optimizer": self.actor_optimizer,

@@ -1,6 +1,5 @@
 """The agent protocol: what the Trainer drives, TensorDict in, TensorDict out."""
 
-import torch
 from torchrl.envs.utils import ExplorationType
 
 
@@ -51,10 +50,3 @@ class Agent:
     def name(self):
         return type(self).__name__
 
-
-def seeded_generator(seed):
-    """An own torch generator, so that an agent's noise never depends on other users of
-    the global one (its state goes in the checkpoint)."""
-    generator = torch.Generator()
-    generator.manual_seed(int(seed) if seed is not None else torch.seed())
-    return generator

@@ -4,7 +4,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 from tonic_trl import seeding
-from tonic_trl.agents.agent import Agent, seeded_generator
+from tonic_trl.agents.agent import Agent
 
 
 class _ActionSource(TensorDictModuleBase):
@@ -16,7 +16,7 @@ class _ActionSource(TensorDictModuleBase):
     def __init__(self, action_size, seed, sample):
         super().__init__()
         self.action_size = action_size
-        self.generator = seeded_generator(seed)
+        self.generator = seeding.generator(seed)
         self.sample = sample  # (shape, generator) -> actions
 
     def forward(self, tensordict):

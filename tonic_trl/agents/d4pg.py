@@ -1,25 +1,26 @@
 """D4PG (Barth-Maron et al., 2018, https://arxiv.org/abs/1804.08617) as in Tonic: DDPG with
-a categorical critic and 5-step returns (single process, no prioritized replay)."""
+a categorical critic and 5-step returns (single process)."""
 
 import functools
+
+import torch
 
 from tonic_trl import losses, models, normalizers, replays
 from tonic_trl.agents import ddpg
 
+# Tonic's support, "for the control suite with 0.99 discount" (returns <= 100).
+VMIN, VMAX, ATOMS = -150.0, 150.0, 51
+critic_head = functools.partial(models.DistributionalValueHead, vmin=VMIN, vmax=VMAX, num_atoms=ATOMS)
+
 
 def default_model(observation_size, action_size):
     normalizer = normalizers.MeanStd(shape=observation_size)
-    return dict(actor=ddpg.actor(observation_size, action_size, normalizer),
-                critics=[ddpg.critic(observation_size, action_size, normalizer, critic_head)],
-                normalizer=normalizer)
+    return models.ActorCritic(ddpg.actor(observation_size, action_size, normalizer),
+                              ddpg.critics(observation_size, action_size, normalizer, 1, critic_head), normalizer)
 
 
-# Tonic's support, "for the control suite with 0.99 discount" (returns <= 100).
-critic_head = functools.partial(models.DistributionalValueHead, vmin=-150.0, vmax=150.0, num_atoms=51)
-
-
-def default_loss(actor, critics):
-    return losses.D4PGLoss(actor, critics, support=critics[0].head.support)
+def default_loss(actor, critic):
+    return losses.D4PGLoss(actor, critic, support=torch.linspace(VMIN, VMAX, ATOMS))  # the heads' support
 
 
 class D4PG(ddpg.DDPG):

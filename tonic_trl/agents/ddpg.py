@@ -1,8 +1,9 @@
-"""DDPG (Lillicrap et al., 2015, https://arxiv.org/abs/1509.02971), as in Tonic."""
+"""DDPG (Lillicrap et al., 2015, https://arxiv.org/abs/1509.02971), as in Tonic: the base of
+the off-policy agents (TD3, D4PG, TD4, SAC, MPO)."""
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
+from torchrl.modules import ValueOperator
 
 from tonic_trl import explorations, losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
@@ -10,41 +11,40 @@ from tonic_trl.agents.agent import Agent
 
 def default_model(observation_size, action_size):
     normalizer = normalizers.MeanStd(shape=observation_size)
-    return dict(actor=actor(observation_size, action_size, normalizer),
-                critics=[critic(observation_size, action_size, normalizer)], normalizer=normalizer)
+    return models.ActorCritic(actor(observation_size, action_size, normalizer),
+                              critics(observation_size, action_size, normalizer), normalizer)
 
 
 def actor(observation_size, action_size, normalizer, sizes=(256, 256)):
-    return models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, sizes, nn.ReLU),
-                          models.DeterministicPolicyHead(sizes[-1], action_size))
+    """The deterministic actor: observation -> MLP (ReLU) -> tanh(Linear), writes "action"."""
+    return models.DeterministicActor(models.Network(
+        models.ObservationEncoder(normalizer), models.MLP(observation_size, sizes, nn.ReLU),
+        models.DeterministicPolicyHead(sizes[-1], action_size)))
 
 
-def critic(observation_size, action_size, normalizer, head=models.ValueHead, sizes=(256, 256)):
-    return models.Network(models.ObservationActionEncoder(normalizer),
-                          models.MLP(observation_size + action_size, sizes, nn.ReLU), head(sizes[-1]))
+def critics(observation_size, action_size, normalizer, number=1, head=models.ValueHead, sizes=(256, 256)):
+    """`number` critics (observation, action) -> MLP (ReLU) -> head, each with its own initial
+    weights, evaluated as one `models.Ensemble` in a ValueOperator ([number, *batch, out])."""
+    networks = [models.Network(models.ObservationActionEncoder(normalizer),
+                               models.MLP(observation_size + action_size, sizes, nn.ReLU), head(sizes[-1]))
+                for _ in range(number)]
+    return ValueOperator(models.Ensemble(networks), in_keys=["observation", "action"])
 
 
-class DeterministicPolicy(TensorDictModuleBase):
-    """Writes "action" = actor(observation); the actor is held by reference. (A
-    TensorDictModule does the same at about twice the cost per env step.)"""
-
-    in_keys, out_keys = ["observation"], ["action"]
-
-    def __init__(self, actor):
-        super().__init__()
-        object.__setattr__(self, "actor", actor)
-
-    @torch.no_grad()
-    def forward(self, tensordict):
-        tensordict.set("action", self.actor(tensordict.get("observation")))
-        return tensordict
+def build(model, observation_size, action_size):
+    """An agent's model: an `ActorCritic` given as such, or built by `model(obs_size, action_size)`."""
+    model = model if isinstance(model, nn.Module) else model(observation_size, action_size)
+    if not isinstance(model, models.ActorCritic):
+        raise TypeError(f"model must be a models.ActorCritic or build one, not {type(model).__name__}")
+    return model
 
 
 class DDPG(Agent):
     """Deterministic actor, Q critic, target networks; Gaussian exploration noise.
 
-    `model(observation_size, action_size)` returns the actor, the critics and the shared
-    observation normalizer; `loss(actor, critics)` a `losses.DDPGLoss`-like module. Every
+    `model`: a `models.ActorCritic` of TorchRL modules (the actor writes "action", the
+    critics read ("observation", "action")), or `model(observation_size, action_size)`
+    building one; `loss(actor, critic)` a `losses.DDPGLoss`-like module. Every
     `delay_steps`-th batch of an update phase (counted in the phase) also updates the
     actor and then the targets; DDPG does it every batch."""
 
@@ -62,9 +62,9 @@ class DDPG(Agent):
         seed = 0 if seed is None else seed
         with torch.random.fork_rng(devices=[]):  # initial weights from the seed, global stream untouched
             torch.manual_seed(seeding.derive(seed, 0))
-            model = self.model(observation_spec["observation"].shape[-1], action_spec.shape[-1])
-            self.loss = self.loss_fn(model["actor"], model["critics"])
-        self.normalizer = model.get("normalizer")
+            self.model = build(self.model, observation_spec["observation"].shape[-1], action_spec.shape[-1])
+            self.loss = self.loss_fn(self.model.actor, self.model.critic)
+        self.normalizer = self.model.observation_normalizer
         self.actor_optimizer = self.actor_optimizer_fn(self._actor_parameters())
         self.critic_optimizer = self.critic_optimizer_fn(self.loss.qvalue_network.parameters())
         self.replay.initialize(seeding.derive(seed, 1))
@@ -74,8 +74,8 @@ class DDPG(Agent):
         return list(self.loss.actor_network.parameters())
 
     def _policies(self, action_size, seed):
-        """(test policy, training policy): the actor's action, and the exploration around it."""
-        test_policy = DeterministicPolicy(self.loss.actor_network)
+        """(test policy, training policy): the actor, and the exploration around it."""
+        test_policy = self.model.actor
         return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))
 
     def update(self, batch, steps):
@@ -94,30 +94,29 @@ class DDPG(Agent):
     def _update_phase(self):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
-        phase = self.replay.phase()
-        if self.normalizer is not None:  # fixed during the phase: each batch is a slice of this
-            self.normalizer.cache(phase.get("observation"), phase.get(("next", "observation")))
-        for index, batch in enumerate(phase.unbind(0)):
-            infos = {"critic": self._step(self.critic_optimizer, self.loss.critic_loss(batch))}
+        for index, batch in enumerate(self.replay.batches()):
+            infos = {"critic": self._critic_step(batch)}
+            self.replay.update_priority(batch)  # the critic loss wrote the TD errors
             if (index + 1) % self.delay_steps == 0:
-                infos["actor"] = self._step(self.actor_optimizer, self.loss.actor_loss(batch))
+                infos["actor"] = self._actor_step(batch)
                 self.loss.update_targets()
             for group, values in infos.items():
                 for key, value in values.items():
-                    metrics.setdefault(f"{group}/{key}", []).append(value)
+                    metrics.setdefault(f"{group}/{'loss' if key == f'loss_{_MAIN[group]}' else key}", []).append(value)
         return metrics
 
-    @staticmethod
-    def _step(optimizer, loss_and_metrics):
-        loss, metrics = loss_and_metrics
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        return metrics
+    def _critic_step(self, batch):
+        return optimizers.step(self.loss.critic_loss(batch), self.critic_optimizer)
+
+    def _actor_step(self, batch):
+        return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer)
 
     def stateful(self):
-        parts = {"loss": self.loss, "actor_optimizer": self.actor_optimizer,
+        parts = {"model": self.model, "loss": self.loss, "actor_optimizer": self.actor_optimizer,
                  "critic_optimizer": self.critic_optimizer, "replay": self.replay, "exploration": self.exploration}
-        if self.normalizer is not None:
-            parts["normalizer"] = self.normalizer
+        if self.test_policy is not self.model.actor:
+            parts["policy"] = self.test_policy
         return parts
+
+
+_MAIN = {"critic": "qvalue", "actor": "actor"}  # the loss_* entry logged as each group's "loss"

@@ -10,10 +10,10 @@ from tonic_trl.agents import ddpg
 
 def default_model(observation_size, action_size):
     normalizer = normalizers.MeanStd(shape=observation_size)
-    torso = models.MLP(observation_size, (256, 256), torch.nn.ReLU)
-    actor = models.Network(models.ObservationEncoder(normalizer), torso,
-                           models.GaussianPolicyHead(256, action_size))  # loc tanh, scale in [1e-4, 1]
-    return dict(actor=actor, critics=[ddpg.critic(observation_size, action_size, normalizer)], normalizer=normalizer)
+    network = models.Network(models.ObservationEncoder(normalizer), models.MLP(observation_size, (256, 256), torch.nn.ReLU),
+                             models.GaussianPolicyHead(256, action_size))  # loc tanh, scale in [1e-4, 1]
+    return models.ActorCritic(models.GaussianActor(network), ddpg.critics(observation_size, action_size, normalizer),
+                              normalizer)
 
 
 class MPO(ddpg.DDPG):
@@ -45,17 +45,13 @@ class MPO(ddpg.DDPG):
         # Samples under ExplorationType.RANDOM (training), the mean otherwise (tests). It
         # stands in DDPG's "exploration" place: the loop sets its (unused) step counter and
         # saves its generator with the agent.
-        self.exploration = models.GaussianPolicy(self.loss.actor_network, seeding.derive(seed, 2))
+        actor = self.model.actor
+        self.exploration = actor.acting(seeding.derive(seed, 2)) if isinstance(actor, models.GaussianActor) else actor
         return self.exploration, self.exploration
 
-    def _step(self, optimizer, loss_and_metrics):
-        if optimizer is not self.actor_optimizer:
-            return super()._step(optimizer, loss_and_metrics)
-        # The actor's step: one backward pass on policy, KL and dual terms, then both optimizers.
-        self.dual_optimizer.zero_grad(set_to_none=True)
-        metrics = super()._step(optimizer, loss_and_metrics)
-        self.dual_optimizer.step()
-        return metrics
+    def _actor_step(self, batch):
+        # One backward pass on policy, KL and dual terms, then both optimizers.
+        return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer, self.dual_optimizer)
 
     def stateful(self):
         return {**super().stateful(), "dual_optimizer": self.dual_optimizer}

@@ -1,6 +1,6 @@
 """PPO: A2C with the clipped-ratio actor loss, trained for many iterations per segment."""
 
-from tonic_trl import losses
+from tonic_trl import losses, optimizers
 from tonic_trl.agents.a2c import A2C, _stack, default_model  # noqa: F401 (PPO uses A2C's model)
 
 
@@ -13,8 +13,6 @@ class PPO(A2C):
     kept) and the critic goes on to 80.
     """
 
-    actor_keys = A2C.actor_keys + ("value_target",)
-
     def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
                  actor_optimizer=None, critic_optimizer=None):
         super().__init__(model=model, replay=replay, actor_loss=actor_loss or losses.ClippedRatioLoss,
@@ -24,10 +22,10 @@ class PPO(A2C):
     def _update_actor_critic(self):
         actor, critic = [], []
         train_actor = True
-        for batch in self.replay.get(*self.actor_keys):
+        for batch in self.replay.get(*self.actor_loss.in_keys, *self.critic_loss.in_keys):
             if train_actor:
-                actor.append(self._step(self.actor_loss, self.actor_optimizer, batch, self._train_actor))
-                train_actor = not actor[-1].get("stop")  # the one host read per iteration
-            critic.append(self._step(self.critic_loss, self.critic_optimizer, batch))
+                actor.append(self._actor_step(batch))
+                train_actor = not actor[-1]["stop"]  # the one host read per iteration
+            critic.append(optimizers.step(self.critic_loss(batch), self.critic_optimizer))
         return {**_stack("actor", actor), "actor/iterations": len(actor),
                 **_stack("critic", critic), "critic/iterations": len(critic)}

@@ -1,15 +1,14 @@
 """TD3 (Fujimoto et al., 2018, https://arxiv.org/abs/1802.09477): DDPG with twin critics,
 target policy smoothing and delayed actor and target updates, as in Tonic."""
 
-from tonic_trl import losses, normalizers
+from tonic_trl import losses, models, normalizers
 from tonic_trl.agents import ddpg
 
 
 def default_model(observation_size, action_size, sizes=(256, 256), normalize=True):
     normalizer = normalizers.MeanStd(shape=observation_size) if normalize else None
-    return dict(actor=ddpg.actor(observation_size, action_size, normalizer, sizes=sizes),
-                critics=[ddpg.critic(observation_size, action_size, normalizer, sizes=sizes) for _ in range(2)],
-                normalizer=normalizer)  # two critics, each with its own initial weights
+    return models.ActorCritic(ddpg.actor(observation_size, action_size, normalizer, sizes=sizes),
+                              ddpg.critics(observation_size, action_size, normalizer, 2, sizes=sizes), normalizer)
 
 
 class TD3(ddpg.DDPG):

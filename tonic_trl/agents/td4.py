@@ -1,19 +1,21 @@
 """TD4 (Pardo, 2020, https://arxiv.org/abs/2011.07537): TD3 with D4PG's categorical
 critics and 5-step returns. Tonic has it in TensorFlow only; this follows that code."""
 
-from tonic_trl import losses, normalizers, replays
+import torch
+
+from tonic_trl import losses, models, normalizers, replays
 from tonic_trl.agents import d4pg, ddpg, td3
 
 
 def default_model(observation_size, action_size):
     normalizer = normalizers.MeanStd(shape=observation_size)
-    return dict(actor=ddpg.actor(observation_size, action_size, normalizer),
-                critics=[ddpg.critic(observation_size, action_size, normalizer, d4pg.critic_head)
-                         for _ in range(2)], normalizer=normalizer)
+    return models.ActorCritic(ddpg.actor(observation_size, action_size, normalizer),
+                              ddpg.critics(observation_size, action_size, normalizer, 2, d4pg.critic_head),
+                              normalizer)
 
 
-def default_loss(actor, critics):
-    return losses.TD4Loss(actor, critics, support=critics[0].head.support)
+def default_loss(actor, critic):
+    return losses.TD4Loss(actor, critic, support=torch.linspace(d4pg.VMIN, d4pg.VMAX, d4pg.ATOMS))
 
 
 class TD4(td3.TD3):

@@ -15,8 +15,6 @@ class TRPO(A2C):
     over action dims as Tonic's TensorFlow version did (the default averages, as its torch one).
     """
 
-    actor_keys = A2C.actor_keys + ("loc", "scale")
-
     def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
                  actor_optimizer=None, critic_optimizer=None):
         super().__init__(model=model, replay=replay, actor_loss=actor_loss or losses.TRPOLoss,
@@ -24,5 +22,5 @@ class TRPO(A2C):
                          critic_optimizer=critic_optimizer)
 
     def _update_actor_critic(self):
-        actor = self.actor_optimizer.step(self.actor_loss, self.replay.get_full(*self.actor_keys))
+        actor = self.actor_optimizer.step(self.actor_loss, self.replay.get_full(*self.actor_loss.in_keys))
         return {**_stack("actor", [actor]), **self._update_critic()}

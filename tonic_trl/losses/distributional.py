@@ -13,7 +13,7 @@ DistributionalDQNLoss), so these are written here.
 import torch
 from torch.nn import functional
 
-from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss
+from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss, _means
 
 
 def categorical_projection(atoms, probabilities, support):
@@ -40,21 +40,28 @@ class _Categorical:
         support = torch.linspace(-150.0, 150.0, 51) if support is None else torch.as_tensor(support)
         self.register_buffer("support", support.detach().clone().to(torch.float32))
 
-    def _values(self, outputs):
+    def values(self, outputs):
         """Expected values [N, B] of the critics' logits [N, B, K]."""
         return (functional.softmax(outputs, -1) * self.support).sum(-1)
 
-    def _targets_from(self, next_outputs, reward, discount):
-        probabilities = functional.softmax(next_outputs, -1)  # [N, B, K]
-        if probabilities.shape[0] > 1:  # per sample, the target critic with the lower mean (ties: critic 1)
-            lowest = (probabilities * self.support).sum(-1).argmin(0)
-            probabilities = probabilities.gather(0, lowest[None, :, None].expand(1, *probabilities.shape[1:]))
-        atoms = reward[:, None] + discount[:, None] * self.support
-        return categorical_projection(atoms, probabilities[0], self.support)
+    def projected_target(self, tensordict, probabilities):
+        """The target critic's probabilities at (s', a') [B, K] placed on r + d z, projected onto z."""
+        atoms = self.reward(tensordict)[:, None] + self.discount(tensordict)[:, None] * self.support
+        return categorical_projection(atoms, probabilities, self.support)
 
-    def _critic_loss_from(self, outputs, targets):
+    def next_probabilities(self, tensordict):
+        """The target critics' probabilities at (s', a'), [N, B, K]."""
+        next_state = tensordict.get("next")
+        return functional.softmax(self.critic_outputs(next_state, self.next_action(next_state), target=True), -1)
+
+    def critic_loss(self, tensordict):
         """Sum over critics of the batch-mean cross-entropy to the projected target."""
-        return -(targets * functional.log_softmax(outputs, -1)).sum(-1).mean(-1).sum()
+        with torch.no_grad():
+            targets = self.target_distribution(tensordict)
+        outputs = self.critic_outputs(tensordict)
+        cross_entropy = -(targets * functional.log_softmax(outputs, -1)).sum(-1)  # [N, B]
+        return {"loss_qvalue": self.reduce(cross_entropy, cross_entropy, tensordict),
+                **_means(self.values(outputs))}
 
 
 class D4PGLoss(_Categorical, DDPGLoss):
@@ -65,6 +72,11 @@ class D4PGLoss(_Categorical, DDPGLoss):
                  support=None):
         super().__init__(actor_network, qvalue_network, num_qvalue_nets, target_coeff, gamma)
         self._set_support(support)
+
+    def target_distribution(self, tensordict):
+        """Proj(r + d z; p'(s', mu'(s'))), one per critic [N, B, K]."""
+        return torch.stack([self.projected_target(tensordict, probabilities)
+                            for probabilities in self.next_probabilities(tensordict)])
 
 
 class TD4Loss(_Categorical, TD3Loss):
@@ -77,3 +89,10 @@ class TD4Loss(_Categorical, TD3Loss):
         super().__init__(actor_network, qvalue_network, num_qvalue_nets, target_coeff, gamma,
                          target_action_noise, target_action_noise_clip)
         self._set_support(support)
+
+    def target_distribution(self, tensordict):
+        """Proj(r + d z; p'_j(s', a')) with j = argmin_i E_p'_i[z] per sample (ties: critic 1), [B, K]."""
+        probabilities = self.next_probabilities(tensordict)
+        lowest = (probabilities * self.support).sum(-1).argmin(0)
+        chosen = probabilities.gather(0, lowest[None, :, None].expand(1, *probabilities.shape[1:]))[0]
+        return self.projected_target(tensordict, chosen)

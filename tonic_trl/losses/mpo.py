@@ -4,7 +4,8 @@ Tonic's MaximumAPosterioriPolicyOptimization and ExpectedSARSA updaters (Tonic Â
 
 Shapes: B states, N sampled actions per state, A action dims. The actor maps observations
 to (loc, scale) of a diagonal Gaussian; the critic maps (observation, action) to [..., 1].
-The networks, their target copies and the Polyak update are DDPGLoss's (one critic).
+The critic reads (observation, action); the target copies and the Polyak update are
+`OffPolicyLoss`'s (one critic).
 
 Critic (ExpectedSARSA): y = r + d mean_N Q'(s', a'_n) with a'_n ~ pi'(. | s') (target
 actor and critic), loss MSE(Q(s, a), y).
@@ -25,7 +26,8 @@ Actor and duals, from one backward pass on the sum of the terms, for the states 
 
 The duals are parameters of this module, so they are saved with it (Tonic's lived in its
 updater and were lost at every checkpoint). `dual_parameters()` gives them to the dual
-optimizer; `actor_network.parameters()` to the actor's.
+optimizer; `actor_network.parameters()` to the actor's. `actor_loss` returns the sum of the
+terms as loss_actor, the terms themselves as metrics.
 """
 
 import math
@@ -34,7 +36,8 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from tonic_trl.losses.deterministic import DDPGLoss
+from tonic_trl.losses.common import OffPolicyLoss, distribution, gaussian
+from tonic_trl.losses.deterministic import DDPGLoss, _means
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 _FLOAT_EPSILON = 1e-8
@@ -66,17 +69,23 @@ def kl_and_dual_losses(kl, alpha, epsilon):
     return (alpha.detach() * kl).sum(), (alpha * (epsilon - kl.detach())).sum()
 
 
-class MPOLoss(DDPGLoss):
-    """Tonic's MPO actor loss with its duals, and the ExpectedSARSA critic loss; Tonic's defaults."""
+class MPOLoss(OffPolicyLoss):
+    """Tonic's MPO actor loss with its duals, and the ExpectedSARSA critic loss; Tonic's defaults.
+    The actor: a ProbabilisticActor with a Gaussian (Normal or IndependentNormal) policy."""
+
+    _AcceptedKeys = DDPGLoss._AcceptedKeys
+    default_keys = _AcceptedKeys
+    in_keys = DDPGLoss.in_keys
 
     def __init__(self, actor_network, qvalue_network, action_size=None, num_samples=20, epsilon=0.1,
                  epsilon_penalty=1e-3, epsilon_mean=1e-3, epsilon_std=1e-6, initial_log_temperature=1.0,
                  initial_log_alpha_mean=1.0, initial_log_alpha_std=10.0, min_log_dual=-18.0,
                  per_dim_constraining=True, action_penalization=True, target_coeff=0.005, gamma=0.99):
         super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma)
-        if action_size is None:  # the actor's last Linear layer (for a Gaussian head: its scale layer)
+        if action_size is None:  # the actor's spec, or its last Linear layer (a Gaussian head's scale layer)
+            spec = getattr(actor_network, "spec", None)
             linears = [layer for layer in self.actor_network.modules() if isinstance(layer, nn.Linear)]
-            action_size = linears[-1].out_features
+            action_size = spec.shape[-1] if spec is not None and spec.shape else linears[-1].out_features
         self.num_samples, self.epsilon, self.epsilon_penalty = num_samples, epsilon, epsilon_penalty
         self.epsilon_mean, self.epsilon_std, self.min_log_dual = epsilon_mean, epsilon_std, min_log_dual
         self.per_dim_constraining, self.action_penalization = per_dim_constraining, action_penalization
@@ -95,40 +104,45 @@ class MPOLoss(DDPGLoss):
     def dual(log_value):
         return functional.softplus(log_value) + _FLOAT_EPSILON
 
-    def _noise(self, shape):
-        """Standard normal noise of the sampled actions (the global generator)."""
-        return torch.randn(shape)
+    def values(self, outputs):
+        return outputs[..., 0]
 
-    def _sample(self, loc, scale):
-        """num_samples actions [N, B, A] from N(loc, scale)."""
-        return loc + scale * self._noise((self.num_samples, *loc.shape))
+    def policy(self, tensordict, target=False):
+        """(loc, scale) of pi(. | s), or of the target actor's pi'(. | s)."""
+        actor = self.target_actor_network if target else self.actor_network
+        policy = gaussian(distribution(actor, tensordict))
+        return policy.loc, policy.scale
 
-    def _target_values(self, state, actions):
+    def sample(self, loc, scale):
+        """num_samples actions [N, B, A] from N(loc, scale) (the global generator)."""
+        return loc + scale * torch.randn((self.num_samples, *loc.shape))
+
+    def target_q(self, state, actions):
         """Q'(s, a_n) [N, B] for each of the sampled actions [N, B, A]."""
-        inputs = [value if value is actions else value.expand(actions.shape[0], *value.shape)
-                  for value in self._inputs(state, self.qvalue_in_keys, actions)]
-        return self._values(self._target_qvalue_network(*inputs))[0]
+        action_key = self.tensor_keys.action
+        keys = [key for critic in self.target_qvalue_network for key in critic.in_keys if key != action_key]
+        expanded = state.select(*keys).expand(actions.shape[:-1])
+        return self.values(self.critic_outputs(expanded, actions, target=True))[0]
 
     def critic_loss(self, tensordict):
-        keys = self.tensor_keys
+        """y = r + d mean_n Q'(s', a'_n), a'_n ~ pi'(. | s'); loss MSE(Q(s, a), y)."""
         next_state = tensordict.get("next")
         with torch.no_grad():
-            actions = self._sample(*self._target_actor_network(*self._inputs(next_state, self.actor_in_keys)))
-            next_values = self._target_values(next_state, actions).mean(0)
-            targets = next_state.get(keys.reward)[..., 0] + self._discount(tensordict)[..., 0] * next_values
-        outputs = self.qvalue_network(*self._inputs(tensordict, self.qvalue_in_keys))
-        loss = self._critic_loss_from(outputs, targets)
-        return loss, {"loss": loss.detach(), **self._critic_metrics(outputs)}
+            next_values = self.target_q(next_state, self.sample(*self.policy(next_state, target=True))).mean(0)
+            targets = self.reward(tensordict) + self.discount(tensordict) * next_values
+        values = self.values(self.critic_outputs(tensordict))
+        errors = values - targets
+        return {"loss_qvalue": self.reduce(errors.square(), errors.detach().abs(), tensordict), **_means(values)}
 
     def actor_loss(self, tensordict):
-        observations = self._inputs(tensordict, self.actor_in_keys)
         with torch.no_grad():
             torch._foreach_clamp_min_(self.dual_parameters(), self.min_log_dual)
-            target_loc, target_scale = self._target_actor_network(*observations)
-            actions = self._sample(target_loc, target_scale)
-            values = self._target_values(tensordict, actions)
-        loc, scale = self.actor_network(*observations)
-        return self.policy_and_dual_losses(actions, values, loc, scale, target_loc, target_scale)
+            target_loc, target_scale = self.policy(tensordict, target=True)
+            actions = self.sample(target_loc, target_scale)
+            values = self.target_q(tensordict, actions)
+        loc, scale = self.policy(tensordict)
+        loss, metrics = self.policy_and_dual_losses(actions, values, loc, scale, target_loc, target_scale)
+        return {"loss_actor": loss, **metrics}
 
     def policy_and_dual_losses(self, actions, values, loc, scale, target_loc, target_scale):
         """Steps 3-6 for given samples [N, B, A] and their target values [N, B]: (loss, metrics)."""

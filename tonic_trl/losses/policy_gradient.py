@@ -3,9 +3,10 @@ as TorchRL `LossModule`s.
 
 TorchRL's A2CLoss/ClipPPOLoss would need entropy_coeff=0, loss_critic_type="l2" and a
 separate critic loss to match, and still cost more per call (distribution objects, key
-plumbing); these are the few lines of Tonic's maths. The actor network is a plain module,
-observation -> (loc, scale) of a diagonal Gaussian; log-probs are summed over the action
-dims, entropy and std are averaged as Tonic's torch code does.
+plumbing); these are the few lines of Tonic's maths. The actor is a ProbabilisticActor over
+a Gaussian (Normal, IndependentNormal or TanhNormal, read through `get_dist`); log-probs
+are summed over the action dims; entropy and std are those of the Gaussian under the
+policy, averaged over dims and batch as Tonic's torch code does.
 """
 
 from dataclasses import dataclass
@@ -15,6 +16,9 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from tonic_trl.losses.common import distribution, gaussian
+from tonic_trl.losses.common import log_prob as common_log_prob
+
 
 class StochasticPolicyGradientLoss(LossModule):
     """loss = -mean(A * log pi(a|s)) - entropy_coeff * entropy (A2C). Also reports the
@@ -22,7 +26,6 @@ class StochasticPolicyGradientLoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        observation: NestedKey = "observation"
         action: NestedKey = "action"
         advantage: NestedKey = "advantage"
         sample_log_prob: NestedKey = "action_log_prob"
@@ -34,13 +37,21 @@ class StochasticPolicyGradientLoss(LossModule):
         self.actor_network = actor_network
         self.entropy_coeff = entropy_coeff
 
-    def _log_probs(self, tensordict):
-        """(log pi_new(a|s), log pi_old(a|s), the new distribution)."""
+    @property
+    def in_keys(self):
         keys = self.tensor_keys
-        loc, scale = self.actor_network(tensordict.get(keys.observation))
-        distribution = torch.distributions.Normal(loc, scale, validate_args=False)
-        log_prob = distribution.log_prob(tensordict.get(keys.action)).sum(-1)
-        return log_prob, tensordict.get(keys.sample_log_prob), distribution
+        return list(dict.fromkeys([*self.actor_network.in_keys, keys.action, keys.advantage, keys.sample_log_prob]))
+
+    @property
+    def out_keys(self):
+        return ["loss_objective"]
+
+    def _log_probs(self, tensordict):
+        """(log pi_new(a|s), log pi_old(a|s), the Gaussian under the new policy)."""
+        keys = self.tensor_keys
+        policy = distribution(self.actor_network, tensordict)
+        log_prob = common_log_prob(policy, tensordict.get(keys.action))
+        return log_prob, tensordict.get(keys.sample_log_prob), gaussian(policy)
 
     def _advantage(self, tensordict):
         return tensordict.get(self.tensor_keys.advantage).squeeze(-1)

@@ -16,13 +16,15 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
+from tonic_trl.losses.common import distribution, gaussian
 from tonic_trl.losses.policy_gradient import StochasticPolicyGradientLoss
 
 
 class TRPOLoss(StochasticPolicyGradientLoss):
     """loss_objective = -mean(exp(log pi - log pi_old) * A) - entropy_coeff * entropy, and
-    `kl(tensordict)`: KL(pi || pi_old), pi_old rebuilt from the "loc" and "scale" the
-    policy wrote while acting."""
+    `kl(tensordict)`: KL(pi || pi_old) of the Gaussians under the policies (for a tanh-squashed
+    one, the same as of the squashed ones), pi_old rebuilt from the "loc" and "scale" stored
+    with the segment."""
 
     @dataclass
     class _AcceptedKeys(StochasticPolicyGradientLoss._AcceptedKeys):
@@ -44,10 +46,13 @@ class TRPOLoss(StochasticPolicyGradientLoss):
             loss = loss - self.entropy_coeff * distribution.entropy().mean()
         return TensorDict(loss_objective=loss)
 
+    @property
+    def in_keys(self):
+        return [*super().in_keys, self.tensor_keys.loc, self.tensor_keys.scale]
+
     def kl(self, tensordict):
         keys = self.tensor_keys
-        loc, scale = self.actor_network(tensordict.get(keys.observation))
-        new = torch.distributions.Normal(loc, scale, validate_args=False)
+        new = gaussian(distribution(self.actor_network, tensordict))
         old = torch.distributions.Normal(tensordict.get(keys.loc), tensordict.get(keys.scale),
                                          validate_args=False)
         kl = torch.distributions.kl_divergence(new, old)

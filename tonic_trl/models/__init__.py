@@ -1,9 +1,8 @@
-"""Networks as Tonic builds them: encoder -> torso (MLP) -> head, wrapped in TensorDictModules by the agents.
+"""Networks as Tonic builds them (encoder -> torso (MLP) -> head) inside TorchRL's modules.
 
 The observation normalizer is shared by reference, never registered as a
-submodule: TorchRL losses copy a network's parameters and buffers into their
-target copies, and a copied normalizer would freeze there. Agents save the
-normalizer's state themselves.
+submodule of the networks: target copies (deepcopy) keep the same normalizer
+instead of a frozen copy. The `ActorCritic` container registers it once.
 """
 
 from tonic_trl.models.heads import (DeterministicPolicyHead, DetachedScaleGaussianPolicyHead,
@@ -15,9 +14,9 @@ __all__ = ["MLP", "Network", "ObservationEncoder", "ObservationActionEncoder", "
            "DetachedScaleGaussianPolicyHead"]
 
 from tonic_trl.models.actor_critics import ActorCritic  # noqa: E402
-from tonic_trl.models.policies import GaussianPolicy  # noqa: E402
+from tonic_trl.models.policies import DeterministicActor, GaussianActor, Normal, TanhNormal  # noqa: E402
 
-__all__ += ["ActorCritic", "GaussianPolicy"]
+__all__ += ["ActorCritic", "DeterministicActor", "GaussianActor", "Normal", "TanhNormal"]
 
 from tonic_trl.models.ensemble import Ensemble, StackedLinear  # noqa: E402
 

@@ -27,9 +27,6 @@ class DistributionalValueHead(nn.Module):
     def forward(self, features):
         return self.linear(features)
 
-    def mean(self, logits):
-        return (functional.softmax(logits, -1) * self.support).sum(-1, keepdim=True)
-
 
 class DeterministicPolicyHead(nn.Module):
     """Actions tanh(Linear(features)) in [-1, 1]."""

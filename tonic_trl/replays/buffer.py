@@ -140,6 +140,10 @@ class Buffer:
                                 generator=self.generator)
         return self._flat[indices].view(self.batch_iterations, self.batch_size)
 
+    def update_priority(self, batch):
+        """Uniform sampling keeps no priorities: nothing to update (the agents call this after
+        each critic step with the batch holding the loss's per-sample TD errors)."""
+
     def batches(self):
         """The `batch_iterations` TensorDicts of `batch_size` transitions of a `phase()`."""
         return self.phase().unbind(0)
