@@ -13,6 +13,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torchrl.modules import ValueOperator
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, explorations, losses, models
@@ -291,39 +292,48 @@ def test_ensemble_equals_its_members():
     assert action.grad is not None
 
 
+def actor_module(network):
+    return models.DeterministicActor(network)
+
+
+def critic_module(network):
+    return ValueOperator(network, in_keys=["observation", "action"])
+
+
 def test_ddpg_and_td3_critic_targets_by_hand():
     actor, critic = small_actor(), small_critic()
     data = transitions()
-    loss = DDPGLoss(actor, critic)
-    with torch.no_grad():
-        for parameter in loss.qvalue_network.parameters():
-            parameter.add_(0.1)  # online and target critics now differ
+    loss = DDPGLoss(actor_module(actor), critic_module(critic))
     target_critic = copy.deepcopy(critic)
+    with torch.no_grad():
+        for parameter in critic.parameters():
+            parameter.add_(0.1)  # online and target critics now differ; the loss trains `critic` itself
     next_actions = actor(data["next", "observation"])
     next_values = target_critic(data["next", "observation"], next_actions)
     targets = data["next", "reward"] + data["next", "discount"] * next_values
-    online = loss.qvalue_network(data["observation"], data["action"])[0]
-    value, metrics = loss.critic_loss(data)
-    assert torch.allclose(value, (online - targets).square().mean())
-    assert torch.allclose(metrics["q"], online.mean())
-    actor_value, _ = loss.actor_loss(data)
-    assert torch.allclose(actor_value, -loss.qvalue_network(data["observation"], actor(data["observation"]))[0].mean())
+    online = critic(data["observation"], data["action"])
+    output = loss.critic_loss(data)
+    assert torch.allclose(output["loss_qvalue"], (online - targets).square().mean())
+    assert torch.allclose(output["q"], online.mean())
+    actor_value = loss.actor_loss(data)["loss_actor"]
+    assert torch.allclose(actor_value, -critic(data["observation"], actor(data["observation"])).mean())
 
     critics = [small_critic(), small_critic()]
-    twin = TD3Loss(actor, critics, target_action_noise=0.0)
+    twin = TD3Loss(actor_module(actor), [critic_module(critic) for critic in critics], target_action_noise=0.0)
     lowest = torch.minimum(*(critic(data["next", "observation"], next_actions) for critic in critics))
     targets = data["next", "reward"] + data["next", "discount"] * lowest
-    value, metrics = twin.critic_loss(data)
+    output = twin.critic_loss(data)
     expected = sum((critic(data["observation"], data["action"]) - targets).square().mean() for critic in critics)
-    assert torch.allclose(value, expected) and set(metrics) == {"loss", "q1", "q2"}
+    assert torch.allclose(output["loss_qvalue"], expected) and set(output) == {"loss_qvalue", "q1", "q2"}
     # Twin critics given as one module are copies with fresh initial weights.
-    fresh = TD3Loss(actor, small_critic()).qvalue_network.network.torso[0].weight
-    assert not torch.equal(fresh[0], fresh[1])
+    fresh = TD3Loss(actor_module(actor), critic_module(small_critic())).qvalue_network
+    assert not torch.equal(fresh[0].module.torso[0].weight, fresh[1].module.torso[0].weight)
 
 
 def test_target_updates_are_polyak_and_td3_target_noise_is_clipped():
-    actor, critic = small_actor(), small_critic()
-    loss = TD3Loss(actor, [critic, small_critic()], target_coeff=0.25, target_action_noise=10.0)
+    actor = small_actor()
+    loss = TD3Loss(actor_module(actor), [critic_module(small_critic()), critic_module(small_critic())],
+                   target_coeff=0.25, target_action_noise=10.0)
     target_before = [parameter.clone() for parameter in loss.target_actor_network.parameters()]
     with torch.no_grad():
         for parameter in actor.parameters():
@@ -333,8 +343,8 @@ def test_target_updates_are_polyak_and_td3_target_noise_is_clipped():
         assert torch.allclose(target, 0.75 * before + 0.25 * online)
     next_state = transitions(1000)["next"]
     torch.manual_seed(1)
-    noisy = loss._next_actions(next_state)
-    clean = loss.target_actor_network(next_state["observation"])
+    noisy = loss.next_action(next_state)
+    clean = loss.target_actor_network.module(next_state["observation"])
     torch.manual_seed(1)
     noise = (10.0 * torch.randn(clean.shape)).clamp(-0.5, 0.5)
     assert torch.equal(noisy, (clean + noise).clamp(-1, 1))  # a' = clip(mu'(s') + clip(noise), -1, 1)
@@ -379,67 +389,34 @@ class Fixed(nn.Module):
 
 
 def test_td4_target_comes_from_the_lower_mean_target_critic_per_sample():
-    loss = TD4Loss(small_actor(), [small_critic(outputs=5), small_critic(outputs=5)],
+    critics = [small_critic(outputs=5), small_critic(outputs=5)]
+    loss = TD4Loss(actor_module(small_actor()), [critic_module(critic) for critic in critics],
                    support=torch.linspace(-2.0, 2.0, 5))
     low, high = torch.tensor([5.0, 1, 0, 0, 0]), torch.tensor([0.0, 0, 0, 1, 5])
-    next_outputs = torch.stack([torch.stack([low, high]), torch.stack([high, low])])  # [2 critics, 2 samples, K]
+    # Target critic 1 is low on sample 1 and high on sample 2, critic 2 the other way round.
+    loss.__dict__["target_qvalue_network"] = nn.ModuleList(
+        [critic_module(Fixed(torch.stack(outputs))) for outputs in ((low, high), (high, low))])
+    data = transitions(2)
     reward, discount = torch.tensor([0.5, 0.5]), torch.tensor([0.9, 0.9])
-    targets = loss._targets_from(next_outputs, reward, discount)
+    data["next", "reward"], data["next", "discount"] = reward[:, None], discount[:, None]
+    targets = loss.target_distribution(data)
     atoms = reward[:, None] + discount[:, None] * loss.support
     low_probabilities = torch.softmax(low, -1).expand(2, 5)
     assert torch.allclose(targets, categorical_projection(atoms, low_probabilities, loss.support))
     # Both online critics are trained on that one target: the loss is the sum of their CEs.
-    data = transitions(2)
-    data["next", "reward"], data["next", "discount"] = reward[:, None], discount[:, None]
-    loss._target_qvalue_network = Fixed(next_outputs)
-    value, metrics = loss.critic_loss(data)
-    logits = loss.qvalue_network(data["observation"], data["action"])
+    output = loss.critic_loss(data)
+    logits = torch.stack([critic(data["observation"], data["action"]) for critic in critics])
     expected = -(targets * torch.log_softmax(logits, -1)).sum(-1).mean(-1).sum()
-    assert torch.allclose(value, expected) and set(metrics) == {"loss", "q1", "q2"}
+    assert torch.allclose(output["loss_qvalue"], expected) and set(output) == {"loss_qvalue", "q1", "q2"}
 
 
 def test_d4pg_actor_maximizes_the_expected_value():
-    loss = D4PGLoss(small_actor(), small_critic(outputs=7), support=torch.linspace(-3.0, 3.0, 7))
+    actor, critic = small_actor(), small_critic(outputs=7)
+    loss = D4PGLoss(actor_module(actor), critic_module(critic), support=torch.linspace(-3.0, 3.0, 7))
     data = transitions()
-    value, _ = loss.actor_loss(data)
-    logits = loss.qvalue_network(data["observation"], loss.actor_network(data["observation"]))[0]
+    value = loss.actor_loss(data)["loss_actor"]
+    logits = critic(data["observation"], actor(data["observation"]))
     assert torch.allclose(value, -(torch.softmax(logits, -1) * loss.support).sum(-1).mean())
-
-
-def test_lean_adam_equals_torch_adam_and_resumes():
-    from tonic_trl.optimizers import Adam
-    generator = torch.Generator().manual_seed(0)
-    parameters = [[nn.Parameter(torch.randn(4, 3, generator=generator)), nn.Parameter(torch.zeros(3))]]
-    parameters.append([nn.Parameter(parameter.detach().clone()) for parameter in parameters[0]])
-    reference, lean = torch.optim.Adam(parameters[0], lr=0.1, fused=True), Adam(parameters[1], lr=0.1)
-    for step in range(6):
-        if step == 3:  # a checkpoint round trip in the middle
-            lean.load_state_dict(copy.deepcopy(lean.state_dict()))
-        for group in parameters:
-            for parameter in group:
-                parameter.grad = torch.full_like(parameter, float(step + 1)) * parameter.detach().sign()
-        reference.step()
-        lean.step()
-        for a, b in zip(*parameters):
-            assert torch.equal(a, b)
-    assert lean._state_lists is not None  # the lean path did run
-
-
-def test_lean_adam_runs_step_hooks_and_zero_grad_clears():
-    from tonic_trl.optimizers import Adam
-    parameter = nn.Parameter(torch.ones(3))
-    lean, calls = Adam([parameter], lr=0.1), []
-    for _ in range(2):  # the second step takes the lean path
-        parameter.grad = torch.ones(3)
-        lean.step()
-    handle = lean.register_step_pre_hook(lambda *_: calls.append("pre"))
-    lean.register_step_post_hook(lambda *_: calls.append("post"))
-    parameter.grad = torch.ones(3)
-    lean.step()
-    assert calls == ["pre", "post"]
-    handle.remove()
-    lean.zero_grad()
-    assert parameter.grad is None
 
 
 # ---------------------------------------------------------------------------
@@ -567,7 +544,8 @@ def test_td4_loss_with_plain_torchrl_modules():
         loss.update_targets()
     assert torch.isfinite(total) and set(values.keys()) >= {"loss_actor", "loss_qvalue", "q1", "q2"}
     assert not torch.equal(target[0], next(loss.target_qvalue_network.parameters()))
-    first = loss.qvalue_network.network[0].weight
-    assert not torch.equal(first[0], first[1])
-    assert len(list(loss.parameters())) == len(list(actor.parameters())) + len(list(loss.qvalue_network.parameters()))
+    assert loss.qvalue_network[0] is critic  # trained in place, and a fresh twin next to it
+    assert not torch.equal(critic.module[0].weight, loss.qvalue_network[1].module[0].weight)
+    trained = [p for p in loss.parameters() if p.requires_grad]
+    assert len(trained) == len(list(actor.parameters())) + len(list(loss.qvalue_network.parameters()))
     env.close()

@@ -14,10 +14,14 @@ _TRAIN_WORKERS, _TEST_ENV, _AGENT = 0, 1, 2
 
 
 def generator(seed=None):
-    """An own torch generator seeded with `seed` (a fresh random seed for None), so that a
-    module's noise never depends on other users of the global one (its state is checkpointed)."""
+    """An own torch generator seeded with `seed` (None: a fresh random seed, leaving the global
+    generator alone), so that a module's noise never depends on other users of the global
+    one (its state is checkpointed)."""
     generator = torch.Generator()
-    generator.manual_seed(int(seed) if seed is not None else torch.seed())
+    if seed is None:
+        generator.seed()
+    else:
+        generator.manual_seed(int(seed))
     return generator
 
 
