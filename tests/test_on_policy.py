@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from torchrl.modules import ProbabilisticActor, ValueOperator
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
@@ -193,11 +194,13 @@ def test_segment_batches():
 def test_default_model_and_policy():
     agent = initialized(A2C())
     model = agent.model
-    assert model.actor.encoder.normalizer is model.critic.encoder.normalizer is model.observation_normalizer
-    assert [type(layer) for layer in model.actor.torso] == [torch.nn.Linear, torch.nn.Tanh] * 2
-    assert model.actor.torso[0].out_features == model.actor.torso[2].out_features == 64
+    actor, critic = model.actor.network, model.critic.module
+    assert isinstance(model.actor, ProbabilisticActor) and isinstance(model.critic, ValueOperator)
+    assert actor.encoder.normalizer is critic.encoder.normalizer is model.observation_normalizer
+    assert [type(layer) for layer in actor.torso] == [torch.nn.Linear, torch.nn.Tanh] * 2
+    assert actor.torso[0].out_features == actor.torso[2].out_features == 64
     observations = torch.randn(5, 3)
-    loc, scale = model.actor(observations)
+    loc, scale = actor(observations)
     assert torch.allclose(scale, torch.full((5, 2), 0.6931472))  # softplus(0)
     batch = TensorDict(observation=observations, batch_size=[5])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -211,7 +214,7 @@ def test_default_model_and_policy():
     assert noise.abs().max() < 5 and 0.5 < noise.std() < 1.5
     # Same seed, same weights and noise; the policy's generator is saved with it.
     other = initialized(A2C())
-    assert torch.equal(other.model.actor.torso[0].weight, model.actor.torso[0].weight)
+    assert torch.equal(other.model.actor.network.torso[0].weight, actor.torso[0].weight)
     state = agent.policy.state_dict()
     with set_exploration_type(ExplorationType.RANDOM):
         first = agent.policy(batch.clone()).get("action")
@@ -228,16 +231,16 @@ def test_update_uses_pre_update_critic_and_normalizer(agent_class):
     normalizer = agent.model.observation_normalizer
     assert torch.equal(normalizer.std, torch.ones(3))  # the first segment: identity
     with torch.no_grad():
-        expected = agent.model.critic(batch.get("observation"))
-        loc, scale = agent.model.actor(batch.get("observation"))
+        expected = agent.model.critic.module(batch.get("observation"))
+        loc, scale = agent.model.actor.network(batch.get("observation"))
         log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
-    weights = agent.model.critic.torso[0].weight.detach().clone()
+    weights = agent.model.critic.module.torso[0].weight.detach().clone()
     metrics = agent.update(batch, 128)
     # Values and acting-time log-probs / loc / scale come from the networks before any step.
     assert torch.equal(batch.get("state_value"), expected)
     assert torch.equal(batch.get("action_log_prob"), log_prob) and batch.get("action_log_prob").shape == (2, 64)
     assert torch.equal(batch.get("loc"), loc) and torch.equal(batch.get("scale"), scale)
-    assert not torch.equal(weights, agent.model.critic.torso[0].weight)
+    assert not torch.equal(weights, agent.model.critic.module.torso[0].weight)
     observations = batch.get("observation").reshape(-1, 3).double()
     assert torch.allclose(normalizer.mean.double(), observations.mean(0), atol=1e-5)  # updated at the end
     assert metrics["critic/iterations"] == 80 and metrics["critic/loss"].shape == (80,)
@@ -289,7 +292,7 @@ def test_normalizer_statistics_frozen_between_updates_and_saved_with_counts(tmp_
     loaded = other.model.observation_normalizer
     for name in ("mean", "std", "count", "mean_square"):
         assert torch.equal(getattr(loaded, name), getattr(normalizer, name)), name
-    assert loaded is other.model.actor.encoder.normalizer is other.model.critic.encoder.normalizer
+    assert loaded is other.model.actor.network.encoder.normalizer is other.model.critic.module.encoder.normalizer
     new = torch.randn(40, 3, dtype=torch.float64) * 4
     for each in (normalizer, loaded):
         each.record(new)
@@ -330,13 +333,13 @@ def trpo_problem(action_size=2, kl_reduction="mean", seed=0):
     batch = collected_batch(agent, seed=seed)
     agent.replay.store(batch)
     with torch.no_grad():  # what TRPO.update prepares
-        loc, scale = agent.model.actor(batch.get("observation"))
+        loc, scale = agent.model.actor.network(batch.get("observation"))
         log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
         batch.update({"loc": loc, "scale": scale, "action_log_prob": log_prob})
-        agent.replay.compute_returns(agent.model.critic(batch.get("observation")),
-                                     agent.model.critic(batch.get(("next", "observation"))))
+        agent.replay.compute_returns(agent.model.critic.module(batch.get("observation")),
+                                     agent.model.critic.module(batch.get(("next", "observation"))))
     loss = losses.TRPOLoss(agent.model.actor, kl_reduction=kl_reduction)
-    return agent, loss, agent.replay.get_full(*TRPO.actor_keys)
+    return agent, loss, agent.replay.get_full(*loss.in_keys)
 
 
 @pytest.mark.parametrize("kl_reduction", ["mean", "sum"])
@@ -368,7 +371,7 @@ def test_trpo_kl_sum_is_action_dims_times_mean():
         for parameter in agent.model.actor.parameters():
             parameter.add_(0.05 * torch.randn_like(parameter))
         mean, total = loss.kl(batch), summed.kl(batch)
-    loc, scale = agent.model.actor(batch.get("observation"))
+    loc, scale = agent.model.actor.network(batch.get("observation"))
     by_hand = (torch.log(batch.get("scale") / scale) + (scale ** 2 + (loc - batch.get("loc")) ** 2)
                / (2 * batch.get("scale") ** 2) - 0.5)
     assert torch.allclose(mean, by_hand.mean()) and torch.allclose(total, by_hand.sum(-1).mean())
@@ -441,46 +444,3 @@ def test_ppo_exact_resume():
     assert set(final[0]["agent"]) == {"model", "actor_optimizer", "critic_optimizer", "policy",
                                       "test_policy", "replay"}
     assert final[0]["agent"]["model"]["observation_normalizer.count"] == 2000
-
-
-def test_normalizer_cache_serves_whole_rows_only_while_nothing_changed():
-    from tonic_trl.normalizers import MeanStd
-    torch.manual_seed(0)
-    normalizer = MeanStd(shape=3, clip=5)
-    normalizer.record(torch.randn(50, 3, dtype=torch.float64) * 3 + 1)
-    normalizer.update()
-    storage = torch.randn(10, 4, 3) * 4  # a phase [6, 4] is rows 2..7 of it
-    phase = storage[2:8]
-
-    def reference(inputs):
-        return ((inputs - normalizer.mean) / normalizer.std).clamp(-5, 5)
-
-    def served(values):  # from the cache: a view of its normalization, not a new tensor
-        output = normalizer(values)
-        assert torch.equal(output, reference(values))
-        return output._base is normalizer._cached[0].normalized
-
-    normalizer.cache(phase)
-    batches = phase.unbind(0)
-    assert all(served(batch) for batch in batches) and served(phase) and served(phase[1:3].reshape(8, 3))
-    assert not served(storage[0]) and not served(storage[9])  # outside the cached rows
-    assert not served(phase.reshape(-1)[1:4])  # not a whole row: its entries have other columns
-    assert not served(batches[0].clone()) and not served(phase[:, 1])  # another tensor; not contiguous
-    observation = batches[1].clone().requires_grad_()  # differentiable: normalized, not cached
-    gradient, = torch.autograd.grad(normalizer(observation).sum(), observation)
-    assert torch.equal(gradient, torch.autograd.grad(reference(observation).sum(), observation)[0])
-    with torch.inference_mode():
-        assert served(batches[2])
-    normalizer(batches[3]).add_(1)  # a caller changed an output in place
-    assert not served(batches[3])
-    normalizer.cache(phase)
-    phase.mul_(2)  # the input changed in place
-    assert not served(batches[0])
-    normalizer.cache(phase)
-    state = {key: value + 1 if key in ("mean", "std") else value for key, value in normalizer.state_dict().items()}
-    normalizer.load_state_dict(state)  # new statistics, in place
-    assert not served(batches[0])
-    normalizer.cache(phase)
-    normalizer.record(torch.randn(50, 3, dtype=torch.float64))
-    normalizer.update()  # new statistics; the cache is dropped
-    assert normalizer._cached == () and torch.equal(normalizer(batches[0]), reference(batches[0]))

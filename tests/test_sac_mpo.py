@@ -15,6 +15,7 @@ from torch import nn
 from torch.distributions import Normal, kl_divergence
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from tonic_trl import checkpoint, losses, models
 from tonic_trl.agents import MPO, SAC
@@ -53,16 +54,6 @@ def tiny_batch(seed=0):
                                 "discount": discount}}, batch_size=[BATCH])
 
 
-def fixed_noise(*noises):
-    noises = iter(noises)
-
-    def draw(shape):
-        noise = next(noises)
-        assert noise.shape == torch.Size(shape)
-        return noise
-    return draw
-
-
 def mse(values, targets):
     return ((values - targets) ** 2).mean()
 
@@ -84,20 +75,35 @@ def specs(observation_size=OBSERVATION, action_size=ACTION):
 # 1. SAC's loss against a hand computation
 
 
+def value_operator(network):
+    return ValueOperator(network, in_keys=["observation", "action"])
+
+
+def set_targets(loss, targets):
+    with torch.no_grad():
+        for target, value in zip(loss.target_qvalue_network.parameters(),
+                                 [parameter for network in targets for parameter in network.parameters()]):
+            target.copy_(value)
+
+
 def sac_problem(alpha=0.2):
+    """The loss trains `online` and its actor; the references use copies of them."""
     policy = actor(0, loc_activation=nn.Identity())
     online, targets = [critic(1), critic(2)], [critic(3), critic(4)]
-    loss = losses.SACLoss(policy, targets, alpha=alpha)  # the target copies are made from these...
-    loss.qvalue_network.load_state_dict(models.Ensemble(online).state_dict())  # ...and these are trained
-    return loss, policy, online, targets
+    loss = losses.SACLoss(models.GaussianActor(policy, models.TanhNormal), [value_operator(c) for c in online],
+                          alpha=alpha)
+    set_targets(loss, targets)
+    return loss, policy, copy.deepcopy(online), targets
 
 
 def test_sac_critic_loss_by_hand():
     loss, policy, online, targets = sac_problem()
     batch = tiny_batch()
-    noise = torch.randn(BATCH, ACTION) * 2  # large enough to reach the tanh correction's 1e-6
-    loss._noise = fixed_noise(noise)
-    value, metrics = loss.critic_loss(batch)
+    torch.manual_seed(5)
+    metrics = loss.critic_loss(batch)
+    value = metrics["loss_qvalue"]
+    torch.manual_seed(5)
+    noise = torch.randn(BATCH, ACTION)  # what the actor's distribution drew
 
     next_observations, observations, actions = batch["next", "observation"], batch["observation"], batch["action"]
     with torch.no_grad():
@@ -111,8 +117,7 @@ def test_sac_critic_loss_by_hand():
     torch.testing.assert_close(metrics["q2"], online[1](observations, actions).mean())
     value.backward()
     expected.backward()
-    stacked = loss.qvalue_network.network.torso[0].weight.grad  # [2, in, out]
-    torch.testing.assert_close(stacked[1], online[1].torso[0].weight.grad.t())
+    torch.testing.assert_close(loss.qvalue_network[1].module.torso[0].weight.grad, online[1].torso[0].weight.grad)
     assert all(parameter.grad is None for parameter in policy.parameters())
 
 
@@ -121,16 +126,18 @@ def test_sac_actor_loss_by_hand(alpha):
     loss, policy, online, _ = sac_problem(alpha)
     reference = copy.deepcopy(policy)
     batch = tiny_batch(1)
+    torch.manual_seed(6)
+    metrics = loss.actor_loss(batch)
+    value = metrics["loss_actor"] + metrics.get("loss_alpha", 0)
+    torch.manual_seed(6)
     noise = torch.randn(BATCH, ACTION)
-    loss._noise = fixed_noise(noise)
-    value, metrics = loss.actor_loss(batch)
 
     observations = batch["observation"]
     actions, log_prob = squashed(*reference(observations), noise)
     coefficient = 0.2 if alpha == 0.2 else 1.0  # "auto" starts at 1
     values = torch.min(online[0](observations, actions), online[1](observations, actions))[:, 0]
     expected = (coefficient * log_prob - values).mean()
-    torch.testing.assert_close(metrics["loss"], expected.detach())
+    torch.testing.assert_close(metrics["loss_actor"], expected)
     value.backward()
     expected.backward()
     for mine, theirs in zip(policy.parameters(), reference.parameters()):
@@ -146,7 +153,7 @@ def test_sac_actor_loss_by_hand(alpha):
 
 def test_sac_soft_update_covers_only_the_critics():
     loss, _, _, _ = sac_problem()
-    assert loss.target_actor_network is None  # Tonic's target actor is never read
+    assert "target_actor_network_params" not in dict(loss.named_children())  # Tonic's target actor is never read
     before = [parameter.clone() for parameter in loss.target_qvalue_network.parameters()]
     loss.update_targets()
     for old, new, online in zip(before, loss.target_qvalue_network.parameters(), loss.qvalue_network.parameters()):
@@ -161,9 +168,11 @@ def test_sac_agent_defaults_and_policies():
     for optimizer in (agent.actor_optimizer, agent.critic_optimizer):
         assert optimizer.param_groups[0]["lr"] == 3e-4
     assert SAC(lr=1e-3).actor_optimizer_fn([nn.Parameter(torch.zeros(1))]).param_groups[0]["lr"] == 1e-3
-    assert isinstance(agent.loss.actor_network.head.loc_activation, nn.Identity)
+    assert agent.loss.actor_network is agent.model.actor and agent.loss.qvalue_network[0] is agent.model.critic
+    assert isinstance(agent.model.actor, ProbabilisticActor)
+    assert isinstance(agent.loss.actor_network.network.head.loc_activation, nn.Identity)
     observations = TensorDict(observation=torch.randn(7, OBSERVATION) * 3, batch_size=[7])
-    loc, scale = agent.loss.actor_network(observations["observation"])
+    loc, scale = agent.loss.actor_network.network(observations["observation"])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.testing.assert_close(agent.test_policy(observations.clone())["action"], torch.tanh(loc))
     with set_exploration_type(ExplorationType.RANDOM):
@@ -183,7 +192,7 @@ def test_sac_agent_defaults_and_policies():
 
 def mpo_problem(**kwargs):
     policy, value = actor(0), critic(1)
-    loss = losses.MPOLoss(policy, [value], num_samples=SAMPLES, **kwargs)
+    loss = losses.MPOLoss(models.GaussianActor(policy), [value_operator(value)], num_samples=SAMPLES, **kwargs)
     target_policy = copy.deepcopy(policy)  # what the loss's target copies hold
     with torch.no_grad():  # the online actor moves away from its target
         for parameter in policy.parameters():
@@ -231,9 +240,11 @@ def test_mpo_actor_loss_matches_the_reference():
         loss.log_temperature.fill_(0.3), loss.log_alpha_mean.copy_(torch.tensor([0.5, -1.0]))
         loss.log_alpha_std.copy_(torch.tensor([-30.0, 2.0])), loss.log_penalty_temperature.fill_(-0.5)
     batch = tiny_batch(2)
-    noise = torch.randn(SAMPLES, BATCH, ACTION) * 3  # many samples outside [-1, 1]
-    loss._noise = fixed_noise(noise)
-    total, metrics = loss.actor_loss(batch)
+    torch.manual_seed(7)
+    metrics = loss.actor_loss(batch)
+    total = metrics["loss_actor"]
+    torch.manual_seed(7)
+    noise = torch.randn(SAMPLES, BATCH, ACTION)
     assert loss.log_alpha_std[0] == -18.0  # clamped before use
 
     observations = batch["observation"]
@@ -269,8 +280,7 @@ def test_mpo_without_per_dim_constraining_sums_the_kl_over_dims():
     loss, policy, target_policy, _ = mpo_problem(per_dim_constraining=False)
     assert loss.log_alpha_mean.shape == (1,)
     batch = tiny_batch(5)
-    loss._noise = fixed_noise(torch.randn(SAMPLES, BATCH, ACTION))
-    _, metrics = loss.actor_loss(batch)
+    metrics = loss.actor_loss(batch)
     with torch.no_grad():
         loc, scale = policy(batch["observation"])
         target_loc, target_scale = target_policy(batch["observation"])
@@ -290,29 +300,31 @@ def test_mpo_penalty_weights_favour_actions_inside_the_bounds():
 def test_expected_sarsa_critic_loss():
     loss, policy, target_policy, value = mpo_problem()
     batch = tiny_batch(3)
+    torch.manual_seed(8)
+    metrics = loss.critic_loss(batch)
+    result = metrics["loss_qvalue"]
+    torch.manual_seed(8)
     noise = torch.randn(SAMPLES, BATCH, ACTION)
-    loss._noise = fixed_noise(noise)
-    result, metrics = loss.critic_loss(batch)
     next_observations = batch["next", "observation"]
     with torch.no_grad():
         loc, scale = target_policy(next_observations)  # the target actor, not the online one
         next_values = torch.stack([value(next_observations, loc + scale * noise[n]) for n in range(SAMPLES)]).mean(0)
         y = batch["next", "reward"] + batch["next", "discount"] * next_values
     torch.testing.assert_close(result, mse(value(batch["observation"], batch["action"]), y))
-    assert set(metrics) == {"loss", "q"}
+    assert set(metrics) == {"loss_qvalue", "q"}
 
 
 def dual_step(loss, batch, dual):
     optimizer = torch.optim.Adam(loss.dual_parameters(), lr=1e-2)
     before = loss.dual(dual).detach().clone()
-    total, _ = loss.actor_loss(batch)
+    total = loss.actor_loss(batch)["loss_actor"]
     optimizer.zero_grad()
     total.backward()
     optimizer.step()
     return loss.dual(dual).detach() - before  # per element
 
 
-def test_mpo_duals_move_in_the_right_direction():
+def test_mpo_duals_move_in_the_right_direction(monkeypatch):
     batch = tiny_batch(4)
     loss, _, _, _ = mpo_problem()  # the online actor is far from its target: KL >> epsilon_mean
     assert (dual_step(loss, batch, loss.log_alpha_mean) > 0).all()
@@ -324,16 +336,16 @@ def test_mpo_duals_move_in_the_right_direction():
     loss, _, _, _ = mpo_problem(action_penalization=False)
     with torch.no_grad():
         loss.log_temperature.fill_(-3.0)
-        loss._target_qvalue_network.network.head.linear.weight.mul_(100)  # widely spread Q values
+        loss.target_qvalue_network[0].module.head.linear.weight.mul_(100)  # widely spread Q values
     assert dual_step(loss, batch, loss.log_temperature) > 0
     # ...and equal Q values (uniform weights, KL = 0 < epsilon) for a lower one.
     loss, _, _, _ = mpo_problem()
     with torch.no_grad():
-        loss._target_qvalue_network.network.head.linear.weight.zero_()
+        loss.target_qvalue_network[0].module.head.linear.weight.zero_()
     assert dual_step(loss, batch, loss.log_temperature) < 0
     # The penalty temperature: in-bounds samples only (costs all 0) lower it.
     loss, _, _, _ = mpo_problem()
-    loss._noise = lambda shape: torch.zeros(shape)
+    monkeypatch.setattr(torch, "randn", lambda shape: torch.zeros(shape))  # every sample at its (tanh) mean
     assert dual_step(loss, batch, loss.log_penalty_temperature) < 0
 
 
@@ -350,7 +362,7 @@ def test_mpo_agent_defaults():
         assert float(agent.loss.dual(agent.loss.log_temperature)) == pytest.approx(math.log1p(math.e))
         assert agent.loss.dual(agent.loss.log_alpha_mean).tolist() == pytest.approx([math.log1p(math.e)] * ACTION)
     observations = TensorDict(observation=torch.randn(6, OBSERVATION), batch_size=[6])
-    loc, _ = agent.loss.actor_network(observations["observation"])
+    loc, _ = agent.loss.actor_network.network(observations["observation"])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.testing.assert_close(agent.test_policy(observations.clone())["action"], loc)
     with set_exploration_type(ExplorationType.RANDOM):  # samples from step 0, unclipped

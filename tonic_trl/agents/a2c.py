@@ -65,7 +65,7 @@ class A2C(Agent):
             self.model = build(self.model, observation_spec["observation"].shape[-1], action_spec.shape[-1])
         actor = self.model.actor
         own = isinstance(actor, models.GaussianActor)  # which draws from its own generators
-        self.policy = actor.acting(seeding.derive(seed, 1)) if own else actor
+        self.policy = actor.reseed(seeding.derive(seed, 1)) if own else actor
         self.test_policy = actor.acting(seeding.derive(seed, 2)) if own else actor
         self.replay.initialize(seeding.derive(seed, 3))
         self.actor_loss = self.actor_loss(self.model.actor)

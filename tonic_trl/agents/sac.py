@@ -41,5 +41,5 @@ class SAC(ddpg.DDPG):
     def _policies(self, action_size, seed):
         # The exploration samples the policy; tonic_trl's actor draws from its own generator.
         actor = self.model.actor
-        test_policy = actor.acting(seeding.derive(seed, 3)) if isinstance(actor, models.GaussianActor) else actor
+        test_policy = actor.reseed(seeding.derive(seed, 3)) if isinstance(actor, models.GaussianActor) else actor
         return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))

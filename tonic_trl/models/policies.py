@@ -81,7 +81,8 @@ class GaussianActor(ProbabilisticActor):
     actor's own generator (saved in its state_dict), otherwise the deterministic sample;
     only the action is written, not clipped (the env clips, the replay keeps the raw
     samples). `get_dist` builds the distribution straight from the network.
-    `acting(seed)` gives another actor over the same network with its own generator."""
+    `acting(seed)` gives another actor over the same network with its own generator,
+    `reseed(seed)` restarts this one's."""
 
     def __init__(self, network, distribution_class=Normal, seed=None, in_keys=("observation",),
                  out_keys=("action",)):
@@ -101,6 +102,11 @@ class GaussianActor(ProbabilisticActor):
 
     def acting(self, seed):
         return GaussianActor(self.network, self.distribution_class, seed, self.observation_keys, [self.action_key])
+
+    def reseed(self, seed):
+        """Restarts the acting noise from `seed`; returns the actor."""
+        self.generator.manual_seed(int(seed))
+        return self
 
     def get_dist(self, tensordict, *args, **kwargs):
         return self.distribution_class(*self.network(*(tensordict.get(key) for key in self.observation_keys)))
