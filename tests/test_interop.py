@@ -418,3 +418,48 @@ def test_importance_weights_enter_the_critic_loss_and_td_errors_are_written(kind
     torch.testing.assert_close(value, (per_sample * weighted["priority_weight"]).mean(-1).sum(), **TOL)
     torch.testing.assert_close(weighted["td_error"], td_error.detach(), **TOL)
     assert not torch.allclose(value, loss.critic_loss(plain)["loss_qvalue"])
+
+
+def collected(workers=1, steps=60, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    flags = torch.zeros(workers, steps, 1, dtype=torch.bool)
+    return TensorDict({"observation": torch.randn(workers, steps, OBS, generator=g),
+                       "action": torch.rand(workers, steps, ACT, generator=g) * 2 - 1,
+                       "next": {"observation": torch.randn(workers, steps, OBS, generator=g),
+                                "reward": torch.randn(workers, steps, 1, generator=g), "terminated": flags,
+                                "truncated": flags, "done": flags}}, batch_size=[workers, steps])
+
+
+@pytest.mark.parametrize("name", ["SAC", "TD3", "TD4", "MPO", "PPO", "TRPO"])
+def test_agents_take_a_users_torchrl_modules(name):
+    """agents.X(model=ActorCritic(their modules)): the agent acts with their actor and trains
+    those very modules (no copies)."""
+    from torchrl.data import Bounded, Composite, Unbounded
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from tonic_trl import models, replays
+    if name in ("SAC", "MPO", "PPO", "TRPO"):
+        user, value = stock_stochastic(TanhNormal if name == "SAC" else IndependentNormal, 2 if name == "SAC" else 1)
+        model = models.ActorCritic(user.actor, value if name in ("PPO", "TRPO") else user.critic)
+    else:
+        user = stock_deterministic(K if name == "TD4" else 1, 2, layer_norm=name == "TD3")
+        model = models.ActorCritic(user.actor, user.critic)
+    replay = (replays.Segment(size=60) if name in ("PPO", "TRPO")
+              else replays.Buffer(steps_before_batches=50, batch_iterations=4, batch_size=8))
+    extra = {"loss": lambda actor, critic: losses.TD4Loss(actor, critic, support=SUPPORT)} if name == "TD4" else {}
+    agent = getattr(agents, name)(model=model, replay=replay, **extra)
+    agent.initialize(Composite(observation=Unbounded((OBS,))), Bounded(-1, 1, shape=(ACT,)), seed=0)
+    assert agent.model is model and agent.model.actor is user.actor
+    trained = [p.detach().clone() for p in model.parameters()]
+    metrics = agent.update(collected(), 60)
+    assert all(torch.isfinite(value).all() for value in metrics.values() if torch.is_tensor(value))
+    changed = [not torch.equal(a, b) for a, b in zip(trained, model.parameters())]
+    assert any(changed[:len(list(model.actor.parameters()))]) and any(changed[len(list(model.actor.parameters())):])
+    observation = TensorDict(observation=torch.randn(4, OBS), batch_size=[4])
+    with set_exploration_type(agent.test_exploration):
+        action = agent.test_policy(observation.clone())["action"]
+    assert action.shape == (4, ACT)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        expected = user.actor(observation.clone())["action"]
+    if agent.test_exploration == ExplorationType.DETERMINISTIC:
+        torch.testing.assert_close(action, expected)

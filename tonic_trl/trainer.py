@@ -52,11 +52,11 @@ class Trainer:
 
     def __init__(self, steps=int(1e7), epoch_steps=int(2e4), save_steps=int(5e5), test_episodes=5,
                  show_progress=True, replace_checkpoint=False):
-        self.max_steps, self.epoch_limit, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
+        self.max_steps, self.epoch_steps, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
         self.test_episodes, self.show_progress = test_episodes, show_progress
         self.replace_checkpoint = replace_checkpoint
         self.hooks = {point: [] for point in self.HOOK_POINTS}
-        self.steps = self.epochs = self.episodes = self.epoch_steps = self.steps_since_save = 0
+        self.steps = self.epochs = self.episodes = self.steps_in_epoch = self.steps_since_save = 0
         self.seconds = self.epoch_seconds = 0.0
         self.scores = self.lengths = None
         self._stop_requested = False
@@ -121,8 +121,8 @@ class Trainer:
                 self._call_hooks("after_update", metrics=metrics)
                 self._update_clock()
                 if self.show_progress and self.logger is not None:
-                    self.logger.show_progress(self.steps, self.epoch_steps, self.epoch_limit, self.max_steps)
-                if self.epoch_steps >= self.epoch_limit:
+                    self.logger.show_progress(self.steps, self.steps_in_epoch, self.epoch_steps, self.max_steps)
+                if self.steps_in_epoch >= self.epoch_steps:
                     self._end_epoch()
                 stop = self.steps >= self.max_steps or self._stop_requested
                 if stop or self.steps_since_save >= self.save_steps:
@@ -135,7 +135,7 @@ class Trainer:
     def _record_collection(self, batch):
         steps = batch.numel()
         self.steps += steps
-        self.epoch_steps += steps
+        self.steps_in_epoch += steps
         self.steps_since_save += steps
         actions = batch.get("action")
         if not torch.isfinite(actions).all():
@@ -180,15 +180,15 @@ class Trainer:
         self._update_clock()  # the test time counts, as in Tonic
         for key, value in {
             "train/episodes": self.episodes, "train/epochs": self.epochs, "train/seconds": self.seconds,
-            "train/epoch_seconds": self.epoch_seconds, "train/epoch_steps": self.epoch_steps,
+            "train/epoch_seconds": self.epoch_seconds, "train/epoch_steps": self.steps_in_epoch,
             "train/steps": self.steps, "train/worker_steps": self.steps // self.workers,
-            "train/steps_per_second": self.epoch_steps / max(self.epoch_seconds, 1e-9),
+            "train/steps_per_second": self.steps_in_epoch / max(self.epoch_seconds, 1e-9),
         }.items():
             self._store(key, value)
         self._call_hooks("epoch_end")
         if self.logger is not None:
             self.logger.dump()
-        self.epoch_steps = 0
+        self.steps_in_epoch = 0
         self._epoch_start, self.epoch_seconds = time.monotonic(), 0.0
 
     def _update_clock(self):
@@ -216,12 +216,12 @@ class Trainer:
     # Checkpoints.
     def state_dict(self):
         return {"steps": self.steps, "epochs": self.epochs, "episodes": self.episodes,
-                "epoch_steps": self.epoch_steps, "steps_since_save": self.steps_since_save,
+                "steps_in_epoch": self.steps_in_epoch, "steps_since_save": self.steps_since_save,
                 "seconds": self.seconds, "epoch_seconds": self.epoch_seconds,
                 "scores": self.scores.tolist(), "lengths": self.lengths.tolist()}
 
     def load_state_dict(self, state):
-        for key in ("steps", "epochs", "episodes", "epoch_steps", "steps_since_save",
+        for key in ("steps", "epochs", "episodes", "steps_in_epoch", "steps_since_save",
                     "seconds", "epoch_seconds"):
             setattr(self, key, state[key])
         self.scores = np.asarray(state["scores"], np.float64)

@@ -32,12 +32,14 @@ class MPO(ddpg.DDPG):
                  critic_optimizer=None):
         super().__init__(model=model or default_model,
                          replay=replays.Buffer(return_steps=5) if replay is None else replay,
-                         loss=loss or losses.MPOLoss, actor_optimizer=actor_optimizer or optimizers.adam(3e-4),
+                         loss=loss or (lambda actor, critic: losses.MPOLoss(actor, critic, self.action_size)),
+                         actor_optimizer=actor_optimizer or optimizers.adam(3e-4),
                          critic_optimizer=critic_optimizer or optimizers.adam(3e-4))
         self.dual_optimizer_fn = dual_optimizer or optimizers.adam(1e-2)
         self.exploration = None  # set by initialize: the policy's own sampler
 
     def initialize(self, observation_spec, action_spec, seed=None):
+        self.action_size = action_spec.shape[-1]  # the duals' shape
         super().initialize(observation_spec, action_spec, seed)
         self.dual_optimizer = self.dual_optimizer_fn(self.loss.dual_parameters())
 
