@@ -16,7 +16,7 @@ from torch import nn
 from torchrl.modules import ValueOperator
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tonic_trl import checkpoint, explorations, losses, models
+from tonic_trl import checkpoint, explorations, models
 from tonic_trl.agents import D4PG, DDPG, TD3, TD4
 from tonic_trl.losses import D4PGLoss, DDPGLoss, TD3Loss, TD4Loss, categorical_projection
 from tonic_trl.replays import Buffer

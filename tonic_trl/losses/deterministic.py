@@ -13,7 +13,7 @@ sample's critic error is weighted by it; the per-sample TD error |Q - y| (the la
 critics) is written to the batch's "td_error".
 
 TorchRL's DDPGLoss/TD3Loss were not used: they need `delay_actor=True` and
-`loss_function="l2"` to match Tonic, and cost about 45% more per update.
+`loss_function="l2"` to match Tonic, and cost more per update (benchmark/results/interop.md).
 """
 
 from dataclasses import dataclass

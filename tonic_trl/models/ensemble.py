@@ -3,8 +3,8 @@
 Every `nn.Linear` of the networks becomes one `StackedLinear` holding the N weights
 stacked, so a forward pass costs one `baddbmm` per layer for all members, and one
 optimizer step covers them all. Each member keeps its own initial values (Tonic's twin
-critics are initialized independently). On this CPU that is about 10% faster than two
-separate networks, where `torch.vmap` over stacked parameters is slower than both.
+critics are initialized independently). Timings against separate networks and `torch.vmap`
+are in benchmark/results/interop.md.
 """
 
 import contextlib

@@ -1,9 +1,9 @@
 """The actors: lean subclasses of TorchRL's TensorDictModule and ProbabilisticActor.
 
-Their `forward` does only what acting needs (no distribution object, no key plumbing,
-about a third of a stock ProbabilisticActor's cost per env step, which dominates
-on-policy collection with 64x64 networks); the losses read them through `get_dist` or
-their module, as they read any TorchRL actor.
+Their `forward` does only what acting needs (no distribution object, no key plumbing:
+a stock ProbabilisticActor's per-step cost dominates on-policy collection with 64x64
+networks, benchmark/results/interop.md); the losses read them through `get_dist` or their
+module, as they read any TorchRL actor.
 """
 
 import math
