@@ -1,4 +1,9 @@
-"""Optimizers for the update loops, where a step's bookkeeping shows in the timings."""
+"""The agents' optimizers and the one gradient step they all take.
+
+`Adam` is the one trick here that relies on private torch APIs (`torch._fused_adam_`): it
+stays because it measured 7.5% less CPU time per TD3 batch update than
+`torch.optim.Adam(fused=True)` (benchmark/results/interop.md); tests/test_off_policy.py checks
+that both give identical parameters."""
 
 import torch
 from torch.optim import optimizer as torch_optimizer
@@ -12,8 +17,7 @@ def adam(lr):
 class Adam(torch.optim.Adam):
     """`torch.optim.Adam(fused=True)` whose step calls the same fused Adam kernel directly on
     lists of its state cached after the first step, skipping Adam.step's per-call state
-    lookups, device grouping and profiling wrapper (about 6% of a TD3 update at batch 256
-    on one CPU thread). The results are identical; anything unusual (several parameter
+    lookups, device grouping and profiling wrapper. The results are identical; anything unusual (several parameter
     groups, a parameter without a gradient, amsgrad, a closure, step hooks, tensor
     hyperparameters) goes through Adam.step."""
 
@@ -67,6 +71,22 @@ class Adam(torch.optim.Adam):
         for parameter in self.param_groups[0]["params"]:
             parameter.grad = None
         return None
+
+
+def step(output, *optimizers):
+    """One gradient step: back-propagates the sum of the loss_* entries of `output` (a loss's
+    mapping or TensorDict) into the optimizers' parameters and steps each of them; returns
+    the entries detached (the metrics to log)."""
+    for optimizer in optimizers:
+        optimizer.zero_grad(set_to_none=True)
+    terms = [value for key, value in output.items() if key.startswith("loss_")]
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    total.backward()
+    for optimizer in optimizers:
+        optimizer.step()
+    return {key: value.detach() for key, value in output.items()}
 
 
 def _hooked(step):

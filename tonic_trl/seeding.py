@@ -13,6 +13,18 @@ import torch
 _TRAIN_WORKERS, _TEST_ENV, _AGENT = 0, 1, 2
 
 
+def generator(seed=None):
+    """An own torch generator seeded with `seed` (None: a fresh random seed, leaving the global
+    generator alone), so that a module's noise never depends on other users of the global
+    one (its state is checkpointed)."""
+    generator = torch.Generator()
+    if seed is None:
+        generator.seed()
+    else:
+        generator.manual_seed(int(seed))
+    return generator
+
+
 def derive(seed, *key):
     """A 32-bit seed from the stream (seed, *key); different keys never collide in practice."""
     sequence = np.random.SeedSequence(entropy=int(seed), spawn_key=key)

@@ -165,6 +165,10 @@ class Buffer:
         return self.replay_buffer.sample(self.batch_iterations * self.batch_size).view(
             self.batch_iterations, self.batch_size)
 
+    def update_priority(self, batch):
+        """Uniform sampling keeps no priorities: nothing to update (the agents call this after
+        each critic step with the batch holding the loss's per-sample TD errors)."""
+
     def batches(self):
         """The phase's `batch_iterations` batches of `batch_size`, each drawn when asked (for
         uniform sampling the same draws as `phase()`)."""
