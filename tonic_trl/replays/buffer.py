@@ -30,6 +30,8 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, RoundRobinWriter
 from torchrl.data import TensorDictReplayBuffer
 
+from tonic_trl import seeding
+
 
 class Buffer:
     """Tonic's Buffer with its defaults; all sizes count env steps summed over workers.
@@ -57,8 +59,7 @@ class Buffer:
         self.generator = None
 
     def initialize(self, seed=None):
-        self.generator = torch.Generator()
-        self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
+        self.generator = seeding.generator(seed)
         self.replay_buffer = self._tail = self.workers = self.rows = None
         self.last_steps = 0
 
@@ -164,10 +165,6 @@ class Buffer:
         after the previous one's `update_priority`, as in the PER paper."""
         return self.replay_buffer.sample(self.batch_iterations * self.batch_size).view(
             self.batch_iterations, self.batch_size)
-
-    def update_priority(self, batch):
-        """Uniform sampling keeps no priorities: nothing to update (the agents call this after
-        each critic step with the batch holding the loss's per-sample TD errors)."""
 
     def batches(self):
         """The phase's `batch_iterations` batches of `batch_size`, each drawn when asked (for

@@ -3,6 +3,8 @@
 import torch
 from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
 
+from tonic_trl import seeding
+
 
 class Segment:
     """Holds the last rollout, a TensorDict [W, T] (or [T] for an unbatched env) with
@@ -25,10 +27,10 @@ class Segment:
         self.size, self.batch_iterations, self.batch_size = int(size), batch_iterations, batch_size
         self.discount_factor, self.trace_decay = discount_factor, trace_decay
         self.batch = None
-        self.generator = torch.Generator()
+        self.generator = seeding.generator()
 
     def initialize(self, seed=None):
-        self.generator.manual_seed(int(seed) if seed is not None else torch.seed())
+        self.generator = seeding.generator(seed)
 
     def store(self, batch):
         self.batch = batch
