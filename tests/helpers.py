@@ -63,3 +63,13 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def closing():
+    """Registers envs to close at the end of a test, even when it fails."""
+    envs = []
+    yield envs.append
+    for env in envs:
+        if not env.is_closed:
+            env.close()

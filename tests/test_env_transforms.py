@@ -13,19 +13,13 @@ from torchrl.envs.utils import check_env_specs
 from tonic_trl.envs import ActionRescale, TimeFeature, Timeouts, TonicEnv, wrap
 from tonic_trl.envs.workers import Workers
 
+from helpers import closing  # noqa: F401  (a fixture)
+
 
 @pytest.fixture(autouse=True)
 def _in_tmp_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
-
-@pytest.fixture
-def closing():
-    envs = []
-    yield envs.append
-    for env in envs:
-        if not env.is_closed:
-            env.close()
 
 
 class _Ending(gymnasium.Env):

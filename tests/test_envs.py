@@ -17,6 +17,8 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 from tonic_trl import seeding
 from tonic_trl.envs import Bullet, ControlSuite, Gym, TimeFeature, distribute
 
+from helpers import closing  # noqa: F401  (a fixture)
+
 
 # ---------------------------------------------------------------------------
 # Helpers
@@ -63,15 +65,6 @@ def _in_tmp_path(tmp_path, monkeypatch):
     """MuJoCo writes MUJOCO_LOG.TXT (walker's deprecation warning) into the working folder."""
     monkeypatch.chdir(tmp_path)
 
-
-@pytest.fixture
-def closing():
-    """Registers envs to close at the end of a test, even when it fails."""
-    envs = []
-    yield envs.append
-    for env in envs:
-        if not env.is_closed:
-            env.close()
 
 
 # ---------------------------------------------------------------------------

@@ -7,6 +7,7 @@ reader of their record format (W&B's LevelDB-style log of protobuf records)."""
 
 import glob
 import os
+import re
 import struct
 import time
 
@@ -115,7 +116,10 @@ def test_offline_run_and_resume_continue_one_wandb_run(in_tmp_path, wandb_offlin
     runs = offline_runs(PATH)
     assert len(runs) == 2, "the resume logged nothing to W&B"
     assert {run.run_id for _, run, _ in runs} == {run_id}
-    assert all(folder.endswith("-" + run_id) for folder, _, _ in runs)
+    # W&B names a run's folder offline-run-<time>-<id>, plus "-<n>" when that name exists already
+    # (a resume within the same second as the first run).
+    named = re.compile(rf"offline-run-\d{{8}}_\d{{6}}-{re.escape(run_id)}(-\d+)?")
+    assert all(named.fullmatch(os.path.basename(folder)) for folder, _, _ in runs), [f for f, _, _ in runs]
     assert all(run.project == "tests" and run.run_group == "Pendulum-v1/NormalRandom" for _, run, _ in runs)
     # The resumed W&B run has the run's config.
     config_keys = {item.key for item in runs[1][1].config.update}
