@@ -27,7 +27,7 @@ import copy
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, RandomSampler, RoundRobinWriter
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, RoundRobinWriter
 from torchrl.data import TensorDictReplayBuffer
 
 from tonic_trl import seeding
@@ -167,10 +167,14 @@ class Buffer:
             self.batch_iterations, self.batch_size)
 
     def batches(self):
-        """The phase's `batch_iterations` batches of `batch_size`, each drawn when asked (for
-        uniform sampling the same draws as `phase()`)."""
-        for _ in range(self.batch_iterations):
-            yield self.replay_buffer.sample(self.batch_size)
+        """The phase's `batch_iterations` batches of `batch_size`. A prioritized sampler draws
+        each one when asked, after the previous batch's `update_priority`; any other sampler
+        draws the phase at once (`phase()`: the same draws, one gather instead of 50)."""
+        if isinstance(self.replay_buffer.sampler, PrioritizedSampler):
+            for _ in range(self.batch_iterations):
+                yield self.replay_buffer.sample(self.batch_size)
+        else:
+            yield from self.phase().unbind(0)
 
     def update_priority(self, batch):
         """Sets the priorities of a sampled batch's transitions ("index") from its "td_error"
