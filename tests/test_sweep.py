@@ -347,9 +347,7 @@ def test_ray_backend_runs_the_sweep_as_ray_tasks(tmp_path, ray_head):
     try:
         out, err = driver.communicate(timeout=400)
     finally:
-        if driver.poll() is None:
-            driver.kill()
-            driver.wait()
+        reap(driver)
     assert driver.returncode == 0, out + err
     assert f"4 new; Ray at {ray_head}, 1 CPU(s) and 1 thread(s) per run" in err
     assert sorted(glob.glob("*/*/*", root_dir=root)) == sorted(RUNS)
@@ -381,6 +379,25 @@ def slow_arguments(root, *extra):
             "--trainer", SLOW_TRAINER, "--root", str(root), *extra]
 
 
+def reap(*processes):
+    """Kills and waits for those of `processes` still running (a test's cleanup, on any exit)."""
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def wait_for_checkpoint(driver, path, step, timeout=300):
+    """Waits while `driver` runs until the run at `path` has a checkpoint at `step` or later;
+    returns the last checkpoint's step."""
+    from tonic_trl.checkpoint import available_steps
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not (available_steps(path) and available_steps(path)[-1] >= step):
+        assert driver.poll() is None, driver.communicate()
+        time.sleep(0.1)
+    return available_steps(path)[-1]
+
+
 def sweep_processes(path):
     """The pids of the sweep processes (local or Ray workers) that started the run, in order."""
     log = (path / "sweep.log").read_text()
@@ -402,20 +419,13 @@ def test_ray_retries_a_lost_worker_and_the_run_resumes_from_its_checkpoint(tmp_p
                               env=RAY_LOCAL_ONLY)
     path = root / SLOW_RUN
     try:
-        from tonic_trl.checkpoint import available_steps
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and not (available_steps(path) and available_steps(path)[-1] >= 400):
-            assert driver.poll() is None, driver.communicate()
-            time.sleep(0.1)
-        killed = available_steps(path)[-1]
+        killed = wait_for_checkpoint(driver, path, 400)
         assert 400 <= killed < 2000, "the run ended before it could be killed"
         (worker,) = sweep_processes(path)
         os.kill(int(worker), signal.SIGKILL)
         out, err = driver.communicate(timeout=400)
     finally:
-        if driver.poll() is None:
-            driver.kill()
-            driver.wait()
+        reap(driver)
     assert driver.returncode == 0, out + err
     first, second = sweep_processes(path)
     assert first == worker and second != worker  # a new Ray worker ran the retry
@@ -444,10 +454,7 @@ def test_two_sweeps_on_one_root_run_each_run_once(tmp_path):
         for process in sweeps:
             outputs.append(process.communicate(timeout=400))
     finally:
-        for process in sweeps:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+        reap(*sweeps)
     for process, (out, err) in zip(sweeps, outputs):
         assert process.returncode == 0, out + err
     assert sum("waited for another sweep that was running them" in out for out, _ in outputs) >= 1, outputs
@@ -470,16 +477,10 @@ def test_a_killed_local_sweep_takes_its_trainings_with_it(tmp_path, capsys):
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     path = root / SLOW_RUN
     try:
-        from tonic_trl.checkpoint import available_steps
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and not (available_steps(path) and available_steps(path)[-1] >= 400):
-            assert driver.poll() is None
-            time.sleep(0.1)
-        assert 400 <= available_steps(path)[-1] < 2000, "the run ended before it could be killed"
+        assert 400 <= wait_for_checkpoint(driver, path, 400) < 2000, "the run ended before it could be killed"
         driver.kill()
     finally:
-        driver.kill()
-        driver.wait()
+        reap(driver)
     with open(path / ".lock") as lock:  # free once the train process is gone
         deadline = time.monotonic() + 30
         while True:
