@@ -5,11 +5,17 @@
 - `TimeFeature`: appends the remaining time to the observation.
 
 They work on any TorchRL env, batched or not, with partial resets ("_reset").
-On CPU tensors their arithmetic runs in numpy on the tensors' memory: a torch call on
-a tensor of a few numbers costs 3-6 us on these CPUs, the numpy one under 1 us, and
-the env step is ~100 us. Elsewhere (an accelerator, a tensor that requires grad) the
-same formulas run in torch.
+On CPU tensors their arithmetic runs in numpy on the tensors' memory, because a torch
+call on a tensor of a few numbers costs several times a numpy one, a cost paid at every
+env step (benchmark/results/env_speed.md). Elsewhere (an accelerator, a tensor that
+requires grad) the same formulas run in torch.
 """
+
+import torch
+from torchrl.data import Bounded, Unbounded
+from torchrl.envs import StepCounter, Transform
+
+from tonic_trl.envs.env import get_entry, set_entry
 
 
 def _array(tensor):
@@ -18,12 +24,6 @@ def _array(tensor):
         return tensor.numpy()
     except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
         return None
-
-import torch
-from torchrl.data import Bounded, Unbounded
-from torchrl.envs import StepCounter, Transform
-
-from tonic_trl.envs.env import get_entry, set_entry
 
 
 class ActionRescale(Transform):
