@@ -1,7 +1,7 @@
 """Learning benchmark of the off-policy deterministic agents (DDPG, TD3, D4PG, TD4).
 
     python benchmark/learn_off_policy.py run [--root /tmp/runs/learn_off_policy] [--only pendulum|cartpole]
-    python benchmark/learn_off_policy.py report [--root ...] > benchmark/results/learning_off_policy.md
+    python benchmark/learn_off_policy.py report [--root benchmark/data] > report.md
 
 `run` trains every (task, agent, seed) one after the other with `python -m tonic_trl.train`
 at nice 10 and one torch thread, skipping runs whose log already reaches the last step;
@@ -10,8 +10,8 @@ at nice 10 and one torch thread, skipping runs whose log already reaches the las
 - Pendulum-v1, 30k steps, 3 seeds, a short schedule: the first update phase at 1,000
   steps and uniform actions until 1,000 steps (instead of Tonic's 10,000 and 20,000).
   Target: a mean test score >= -250.
-- dm_control cartpole-swingup, 150k steps, 1 seed, Tonic's default schedule, D4PG and
-  TD4. Target: >= 700.
+- dm_control cartpole-swingup, 150k steps, Tonic's default schedule, D4PG (5 seeds, the
+  parity runs of issue 17) and TD4 (3 seeds). Target: >= 700.
 """
 
 import argparse
@@ -24,11 +24,11 @@ SHORT = ("replay=tonic_trl.replays.Buffer(steps_before_batches=1000{extra}), "
          "exploration=tonic_trl.explorations.NormalActionNoise(start_steps=1000)")
 TASKS = {
     "pendulum": dict(environment="tonic_trl.envs.Gym('Pendulum-v1')", name="Pendulum-v1", steps=30000,
-                     epoch_steps=2000, seeds=(0, 1, 2), agents=("DDPG", "TD3", "D4PG", "TD4"), short=True,
-                     target=-250),
+                     epoch_steps=2000, seeds=dict.fromkeys(("DDPG", "TD3", "D4PG", "TD4"), (0, 1, 2)),
+                     short=True, target=-250),
     "cartpole": dict(environment="tonic_trl.envs.ControlSuite('cartpole-swingup')", name="cartpole-swingup",
-                     steps=150000, epoch_steps=10000, seeds=(0,), agents=("D4PG", "TD4"), short=False,
-                     target=700),
+                     steps=150000, epoch_steps=10000, seeds={"D4PG": (0, 1, 2, 3, 4), "TD4": (0, 1, 2)},
+                     short=False, target=700),
 }
 HEADER = "import torch; torch.set_num_threads(1)"
 
@@ -60,8 +60,8 @@ def read_log(path):
 def runs(only=None):
     for task, spec in TASKS.items():
         if only in (None, task):
-            for agent in spec["agents"]:
-                for seed in spec["seeds"]:
+            for agent, seeds in spec["seeds"].items():
+                for seed in seeds:
                     yield task, agent, seed, os.path.join(spec["name"], agent, str(seed))
 
 
@@ -85,7 +85,7 @@ def report(root):
     print("steps are env steps. One torch thread per run, 2-core CPU shared with other jobs.\n")
     for task, spec in TASKS.items():
         print(f"## {spec['name']}\n")
-        agents = spec["agents"]
+        agents = list(spec["seeds"])
         print("Commands (run in the run root; `--seed S` for each seed):\n")
         for agent in agents:
             print("```\n" + " ".join(f'"{part}"' if (" " in part or "(" in part) else part

@@ -12,7 +12,7 @@ Experiments (each run one thread, one at a time per `run` call; finished runs ar
   1000 steps (Tonic: 20000). Target: a test score >= -250.
 - pendulum-auto: the option SAC(alpha="auto") (learned entropy coefficient) in the same
   setting as pendulum's SAC, next to the default fixed alpha 0.2.
-- cartpole: MPO with Tonic's defaults on ControlSuite('cartpole-swingup'), seed 0, 150k
+- cartpole: MPO with Tonic's defaults on ControlSuite('cartpole-swingup'), seeds 0-2, 150k
   steps. Target: >= 700.
 - cheetah: SAC with Tonic's defaults on HalfCheetah-v5, seed 0, 100k steps; cheetah-sb3:
   Stable-Baselines3 SAC with its defaults, the same budget and seed, tested the same way
@@ -51,9 +51,10 @@ EXPERIMENTS = {
                                                          PENDULUM, "--trainer", trainer(30000, 2000),
                                                          "--name", "SAC-auto"], -250)
                       for seed in (0, 1, 2)],
-    "cartpole": [("cartpole-swingup", "MPO", 0, ["--agent", "tonic_trl.agents.MPO()", "--environment",
-                                                 "tonic_trl.envs.ControlSuite('cartpole-swingup')",
-                                                 "--trainer", trainer(150000, 10000)], 700)],
+    "cartpole": [("cartpole-swingup", "MPO", seed, ["--agent", "tonic_trl.agents.MPO()", "--environment",
+                                                    "tonic_trl.envs.ControlSuite('cartpole-swingup')",
+                                                    "--trainer", trainer(150000, 10000)], 700)
+                 for seed in (0, 1, 2)],
     "cheetah": [("HalfCheetah-v5", "SAC", 0, ["--agent", "tonic_trl.agents.SAC()", "--environment",
                                               "tonic_trl.envs.Gym('HalfCheetah-v5')",
                                               "--trainer", trainer(100000, 10000)], None)],
@@ -145,7 +146,8 @@ def report(root, output):
         lines += table(root, f"Pendulum-v1, {agent} (short warm-up)",
                        [(f"seed {seed}", os.path.join(root, "Pendulum-v1", agent, str(seed))) for seed in (0, 1, 2)],
                        -250)
-    lines += table(root, "cartpole-swingup, MPO", [("seed 0", os.path.join(root, "cartpole-swingup", "MPO", "0"))], 700)
+    lines += table(root, "cartpole-swingup, MPO",
+                   [(f"seed {seed}", os.path.join(root, "cartpole-swingup", "MPO", str(seed))) for seed in (0, 1, 2)], 700)
     lines += table(root, "HalfCheetah-v5, SAC next to SB3 SAC",
                    [("tonic_trl SAC", os.path.join(root, "HalfCheetah-v5", "SAC", "0")),
                     ("SB3 SAC", os.path.join(root, "HalfCheetah-v5", "SB3-SAC", "0"))], None)

@@ -408,6 +408,18 @@ def test_hook_stops_training_with_a_final_checkpoint(capsys):
     assert checkpoint.load(os.path.join(path, "checkpoints", "step_1000.pt"))["trainer"]["steps"] == 1000
 
 
+@pytest.mark.parametrize("final_epoch, steps, epoch_steps", [
+    (False, [1000, 2000], [1000, 1000]), (True, [1000, 2000, 2500], [1000, 1000, 500])])
+def test_final_partial_epoch_is_logged_on_request(capsys, final_epoch, steps, epoch_steps):
+    """A run ending inside an epoch (2,500 steps, epochs of 1,000) logs that part as a last row
+    only with final_epoch=True, tested like any epoch."""
+    run_ok(capsys, argv(trainer_=trainer(steps=2500, epoch_steps=1000, save_steps=5000, final_epoch=final_epoch)))
+    rows = read_log(os.path.join("Pendulum-v1", "NormalRandom", "0"))
+    assert column(rows, "train/steps") == steps
+    assert column(rows, "train/epoch_steps") == epoch_steps
+    assert column(rows, "test/episode_score/size") == [1.0] * len(steps)
+
+
 def test_unknown_hook_point():
     with pytest.raises(ValueError, match="nope"):
         Trainer().register_hook("nope", lambda trainer: None)

@@ -50,7 +50,10 @@ class Trainer:
     every `save_steps` (and at the end) a checkpoint holds everything needed to
     continue exactly. The collector gathers `agent.steps_between_updates` steps per
     worker with fixed weights, then `agent.update` runs; so epochs and checkpoints
-    fall on the first batch boundary at or past their step count.
+    fall on the first batch boundary at or past their step count. With `final_epoch`, a run
+    whose last batch ends inside an epoch logs that partial epoch too, so that its last row
+    is at its last step (Tonic's last row is at `steps`, which its epochs divide; ours
+    end on whole batches, e.g. PPO's 4,096-step segments).
 
     Hooks extend the loop without editing it: `register_hook(point, fn)` with point
     in HOOK_POINTS. A hook is called as `fn(trainer, **data)`; a dict it returns is
@@ -67,8 +70,8 @@ class Trainer:
     HOOK_POINTS = ("after_collect", "after_update", "epoch_end", "checkpoint")
 
     def __init__(self, steps=int(1e7), epoch_steps=int(2e4), save_steps=int(5e5), test_episodes=5,
-                 show_progress=True, replace_checkpoint=False, device=None):
-        self.device = device
+                 show_progress=True, replace_checkpoint=False, device=None, final_epoch=False):
+        self.device, self.final_epoch = device, final_epoch
         self.max_steps, self.epoch_steps, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
         self.test_episodes, self.show_progress = test_episodes, show_progress
         self.replace_checkpoint = replace_checkpoint
@@ -152,6 +155,8 @@ class Trainer:
                 if self.steps_in_epoch >= self.epoch_steps:
                     self._end_epoch()
                 stop = self.steps >= self.max_steps or self._stop_requested
+                if stop and self.final_epoch and self.steps_in_epoch > 0:
+                    self._end_epoch()
                 if stop or self.steps_since_save >= self.save_steps:
                     self.save()
                 if stop:
