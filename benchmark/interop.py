@@ -7,7 +7,7 @@ TensorDictReplayBuffer (off-policy) or GAE (on-policy), SoftUpdate and stock mod
     nice -n 10 python -m benchmark.interop --loss sac --seed 0   # SACLoss, Pendulum-v1, 30k steps
     nice -n 10 python -m benchmark.interop --loss td4 --seed 0   # TD4Loss
     nice -n 10 python -m benchmark.interop --loss mpo --seed 0   # MPOLoss
-    nice -n 10 python -m benchmark.interop --loss ppo --seed 0   # ClippedRatioLoss + VRegressionLoss, InvertedPendulum-v5, 300k
+    nice -n 10 python -m benchmark.interop --loss ppo --seed 0   # ClippedRatioLoss, InvertedPendulum-v5, 300k
 
 Off-policy: 1,000 random steps, then batches of 50 env steps each followed by 50 updates
 (batch 256, Adam 3e-4, tau 0.005); TD4 updates its actor and targets every 2nd batch and
@@ -31,7 +31,7 @@ from torchrl.modules import MLP, AdditiveGaussianModule, IndependentNormal, Prob
 from torchrl.objectives import SoftUpdate
 from torchrl.objectives.value import GAE
 
-from tonic_trl.losses import ClippedRatioLoss, MPOLoss, SACLoss, TD4Loss, VRegressionLoss
+from tonic_trl.losses import ClippedRatioLoss, MPOLoss, SACLoss, TD4Loss
 
 
 def make_env(name, seed):
@@ -118,7 +118,7 @@ def ppo(seed, steps, every, segment=4096):
     observations, actions = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     actor = gaussian_actor(observations, actions, 64, IndependentNormal, nn.Tanh, bounded_loc=True)
     value = ValueOperator(mlp(observations, 1, 64, nn.Tanh), in_keys=["observation"])
-    actor_loss, critic_loss = ClippedRatioLoss(actor), VRegressionLoss(value)
+    loss = ClippedRatioLoss(actor, value)
     advantages = GAE(gamma=0.99, lmbda=0.97, value_network=value, average_gae=True)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=3e-4)
     critic_optimizer = torch.optim.Adam(value.parameters(), lr=1e-3)
@@ -132,10 +132,10 @@ def ppo(seed, steps, every, segment=4096):
         train_actor = True
         for _ in range(80):
             if train_actor:
-                output = actor_loss(batch)
+                output = loss.actor_loss(batch)
                 step([actor_optimizer], output["loss_objective"])
                 train_actor = not output["stop"]
-            step([critic_optimizer], critic_loss(batch)["loss_critic"])
+            step([critic_optimizer], loss.critic_loss(batch)["loss_critic"])
         if done >= next_eval:
             next_eval += every
             print(f"{done},{evaluate(test_env, actor):.1f},{time.time() - start:.0f}", flush=True)

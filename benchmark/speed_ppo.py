@@ -50,8 +50,9 @@ def measure_tonic_trl(segments, seed, kl_threshold=0.015, device="cpu", compile=
 
     env = distribute(lambda: Gym("HalfCheetah-v5"))
     env.set_seed(seed)
-    agent = tonic_trl.agents.PPO(actor_loss=lambda actor: losses.ClippedRatioLoss(actor, kl_threshold=kl_threshold),
-                                 device=device, compile=compile)
+    agent = tonic_trl.agents.PPO(
+        loss=lambda actor, critic: losses.ClippedRatioLoss(actor, critic, kl_threshold=kl_threshold),
+        device=device, compile=compile)
     agent.initialize(env.observation_spec, env.action_spec, seed=seed)
     trainer = tonic_trl.Trainer(steps=segments * SEGMENT, epoch_steps=10 ** 9, save_steps=10 ** 9,
                                 test_episodes=0, show_progress=False)

@@ -78,8 +78,7 @@ def check_compiled_matches_eager(name):
 @pytest.mark.parametrize("name", CASES)
 def test_compiled_matches_eager(name):
     agent = check_compiled_matches_eager(name)
-    compiled = vars(agent.loss) if name != "PPO" else vars(agent.actor_loss)
-    assert {"critic_loss", "actor_loss"} <= set(compiled) if name != "PPO" else "forward" in compiled
+    assert {"critic_loss", "actor_loss"} <= set(vars(agent.loss))
 
 
 def test_eager_is_the_default():

@@ -51,6 +51,11 @@ def test_wrap_keeps_a_categorical_spec_and_refuses_one_hot():
 
 
 # Categorical heads of the on-policy agents.
+def value_critic():
+    """A stock critic for the on-policy losses (their actor losses do not read it)."""
+    return ValueOperator(torch.nn.Linear(4, 1), in_keys=["observation"])
+
+
 def categorical_batch(count=3, size=64, seed=0):
     generator = torch.Generator().manual_seed(seed)
     return TensorDict({"observation": torch.randn(size, 4, generator=generator),
@@ -82,7 +87,7 @@ def test_categorical_log_probs_and_entropy_match_torch_categorical():
     torch.testing.assert_close(losses.common.entropy(policy), reference.entropy())
 
     # The A2C loss on it: -mean(A log pi(a|s)), its entropy and KL metrics.
-    output = losses.StochasticPolicyGradientLoss(actor)(batch)
+    output = losses.StochasticPolicyGradientLoss(actor, value_critic()).actor_loss(batch)
     advantage = batch.get("advantage")[:, 0]
     torch.testing.assert_close(output.get("loss_objective"), -(advantage * by_hand).mean())
     probabilities = torch.softmax(logits, -1)
@@ -112,13 +117,13 @@ def test_trpo_kl_of_categoricals_matches_a_hand_computation():
     batch = categorical_batch()
     old_logits = torch.randn(64, 3, generator=torch.Generator().manual_seed(1))
     batch.set("logits", old_logits)
-    loss = losses.TRPOLoss(actor)
+    loss = losses.TRPOLoss(actor, value_critic())
     assert "logits" in loss.in_keys and "loc" not in loss.in_keys
     new = torch.softmax(network(batch.get("observation")), -1)
     old = torch.softmax(old_logits, -1)
     by_hand = (new * (new.log() - old.log())).sum(-1).mean()
     torch.testing.assert_close(loss.kl(batch), by_hand)
-    torch.testing.assert_close(losses.TRPOLoss(actor, kl_reduction="sum").kl(batch), by_hand)
+    torch.testing.assert_close(losses.TRPOLoss(actor, value_critic(), kl_reduction="sum").kl(batch), by_hand)
 
 
 def test_losses_take_a_stock_torchrl_categorical_actor():
@@ -129,12 +134,12 @@ def test_losses_take_a_stock_torchrl_categorical_actor():
                                in_keys=["logits"], distribution_class=torch.distributions.Categorical)
     batch = categorical_batch()
     by_hand = torch.log_softmax(network(batch.get("observation")), -1).gather(-1, batch.get("action")[:, None])[:, 0]
-    output = losses.ClippedRatioLoss(actor)(batch)
+    output = losses.ClippedRatioLoss(actor, value_critic()).actor_loss(batch)
     ratio = torch.exp(by_hand - batch.get("action_log_prob"))
     advantage = batch.get("advantage")[:, 0]
     expected = -torch.min(advantage * ratio, advantage * ratio.clamp(0.8, 1.2)).mean()
     torch.testing.assert_close(output.get("loss_objective"), expected)
-    trpo = losses.TRPOLoss(actor)
+    trpo = losses.TRPOLoss(actor, value_critic())
     assert "logits" in trpo.in_keys
     batch.set("logits", network(batch.get("observation")).detach())
     torch.testing.assert_close(trpo.kl(batch), torch.zeros(()))  # pi_old = pi

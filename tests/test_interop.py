@@ -275,23 +275,41 @@ def test_off_policy_loss_equals_the_reference_and_trains(case):
     assert_changed(before, loss)
 
 
+def v_regression_reference(m, td):
+    return {"loss_critic": (m.v(td["observation"]) - td["value_target"]).square().mean()}
+
+
 @pytest.mark.parametrize("distribution_class", [torch.distributions.Normal, IndependentNormal, "tonic"])
 @pytest.mark.parametrize("kind", ["A2C", "PPO", "TRPO"])
 def test_on_policy_losses_equal_the_reference_and_train(kind, distribution_class):
+    """One loss per agent: forward = the actor loss (A2C's, PPO's, TRPO's) and Tonic's V
+    regression, with the actor's and the ValueOperator's weights both trained by one step."""
     if distribution_class == "tonic":
-        model, critic = tonic(agents.a2c), None
-        critic_model, critic = model, model.critic
+        model = tonic(agents.a2c)
+        critic = model.critic
     else:
         model, critic = stock_stochastic(distribution_class)
-        critic_model = model
     loss_class, reference = {"A2C": (losses.StochasticPolicyGradientLoss, a2c_reference),
                              "PPO": (losses.ClippedRatioLoss, ppo_reference),
                              "TRPO": (losses.TRPOLoss, trpo_reference)}[kind]
-    loss = loss_class(model.actor)
+    loss = loss_class(model.actor, critic)
     td = on_policy_batch(model, batch())
     output = loss(td)
-    torch.testing.assert_close(output["loss_objective"], reference(model, td)["loss_objective"], **TOL)
+    expected = {**reference(model, td), **v_regression_reference(model, td)}
+    assert set(output.keys()) >= set(expected) | {"v"}
+    for key, value in expected.items():
+        torch.testing.assert_close(output[key], value, **TOL, msg=f"{kind} {key}")
+    for part in ("actor_loss", "critic_loss"):  # the pieces the agents step one by one
+        for key, value in getattr(loss, part)(td).items():
+            torch.testing.assert_close(value.detach(), output[key], msg=f"{part} {key}")
+    if kind != "TRPO":  # the approximate KL mean(log pi_old - log pi); PPO stops above 0.015
+        kl = (td["action_log_prob"] - log_prob(model, td)).mean()
+        torch.testing.assert_close(output["kl"], kl, **TOL)
+        if kind == "PPO":
+            assert output["stop"] == (kl > 0.015).float() and output["kl"] > 0.015  # the noise makes it large
+    torch.testing.assert_close(loss.values(td), model.v(td["observation"]), **TOL)
     before = networks(loss)
+    assert set(before) == {"actor_network", "critic_network"}
     optimizers.step(output, torch.optim.Adam(loss.parameters(), lr=1e-2))
     assert_changed(before, loss)
     if kind == "TRPO":  # KL(pi || pi_old), per dim, averaged
@@ -300,51 +318,60 @@ def test_on_policy_losses_equal_the_reference_and_train(kind, distribution_class
                                                      torch.distributions.Normal(td["loc"], td["scale"])).mean()
         torch.testing.assert_close(loss.kl(td), expected, **TOL)
 
-    value_loss = losses.VRegressionLoss(critic)
-    output = value_loss(td)
-    torch.testing.assert_close(output["loss_critic"], (critic_model.v(td["observation"]) - td["value_target"])
-                               .square().mean(), **TOL)
-    before = networks(value_loss)
-    optimizers.step(output, torch.optim.Adam(value_loss.parameters(), lr=1e-2))
-    assert_changed(before, value_loss)
+    # What the agents record of the collecting policy: log pi_old(a|s) (and TRPO's loc, scale).
+    fresh = batch()
+    loss.record_old_policy(fresh)
+    with torch.no_grad():
+        torch.testing.assert_close(fresh["action_log_prob"], log_prob(model, fresh), **TOL)
+        if kind == "TRPO":
+            loc, scale = model.gauss(fresh["observation"])
+            torch.testing.assert_close(fresh["loc"], loc, **TOL)
+            torch.testing.assert_close(fresh["scale"], scale, **TOL)
+        else:
+            assert "loc" not in fresh.keys()
 
 
 RENAMED = dict(obs="obs", act="act", reward="rew")
+ON_POLICY_RENAMED = dict(advantage="adv", sample_log_prob="old", value="value_out", value_target="target")
 
 
-@pytest.mark.parametrize("case", ["DDPG", "TD3", "D4PG", "TD4", "SAC", "MPO", "A2C", "PPO", "TRPO", "V"])
+@pytest.mark.parametrize("case", ["DDPG", "TD3", "D4PG", "TD4", "SAC", "MPO", "A2C", "PPO", "TRPO"])
 def test_set_keys_renames_every_key_a_loss_reads(case):
     """Modules reading "obs"/"act" and a loss told set_keys(action="act", reward="rew", ...)
-    give the loss of the default names; a key the loss does not read is refused."""
-    def build(obs="observation", act="action", reward="reward"):
-        if case in ("SAC", "MPO", "A2C", "PPO", "TRPO", "V"):
-            model, value = stock_stochastic(TanhNormal if case == "SAC" else IndependentNormal, 2 if case == "SAC" else 1,
-                                            obs=obs, act=act)
+    give the loss of the default names; a key the loss does not read is refused. The
+    on-policy losses rename every segment entry and the key the critic writes (their critic
+    is a TensorDictSequential, so the loss reads V(s) by that key)."""
+    on_policy = case in ("A2C", "PPO", "TRPO")
+
+    def build(obs="observation", act="action", reward="reward", value="state_value"):
+        if on_policy or case in ("SAC", "MPO"):
+            model, _ = stock_stochastic(TanhNormal if case == "SAC" else IndependentNormal, 2 if case == "SAC" else 1,
+                                        obs=obs, act=act)
         else:
             model = stock_deterministic(K if case in ("D4PG", "TD4") else 1, 2 if case in ("TD3", "TD4") else 1,
                                         obs=obs, act=act)
+        critic = TensorDictSequential(ValueOperator(model.v, in_keys=[obs], out_keys=[value])) if on_policy else None
         loss = {"DDPG": lambda: losses.DDPGLoss(model.actor, model.critic),
                 "TD3": lambda: losses.TD3Loss(model.actor, model.critic),
                 "D4PG": lambda: losses.D4PGLoss(model.actor, model.critic, support=SUPPORT),
                 "TD4": lambda: losses.TD4Loss(model.actor, model.critic, support=SUPPORT),
                 "SAC": lambda: losses.SACLoss(model.actor, model.critic),
                 "MPO": lambda: losses.MPOLoss(model.actor, model.critic, action_size=ACT),
-                "A2C": lambda: losses.StochasticPolicyGradientLoss(model.actor),
-                "PPO": lambda: losses.ClippedRatioLoss(model.actor),
-                "TRPO": lambda: losses.TRPOLoss(model.actor),
-                "V": lambda: losses.VRegressionLoss(value)}[case]()
+                "A2C": lambda: losses.StochasticPolicyGradientLoss(model.actor, critic),
+                "PPO": lambda: losses.ClippedRatioLoss(model.actor, critic),
+                "TRPO": lambda: losses.TRPOLoss(model.actor, critic)}[case]()
         td = batch(obs=obs, act=act, reward=reward)
-        if case in ("A2C", "PPO", "TRPO", "V"):
+        if on_policy:
             td["action_log_prob"], td["loc"], td["scale"] = td["noise"] - 2, td[act] * 0.5, td[act].abs() + 0.5
         return loss, td
 
     loss, td = build()
-    renamed_loss, renamed_td = build(**RENAMED)
-    on_policy = case in ("A2C", "PPO", "TRPO", "V")
-    keys = {"V": dict(value_target="target")}.get(case, dict(action="act", advantage="adv", sample_log_prob="old")
-                                                  if on_policy else dict(action="act", reward="rew"))
+    renamed_loss, renamed_td = build(**RENAMED, value=ON_POLICY_RENAMED["value"])
+    keys = dict(action="act", reward="rew")
     if on_policy:
-        for old, new in (("value_target", "target"), ("advantage", "adv"), ("action_log_prob", "old")):
+        keys = dict(action="act", **ON_POLICY_RENAMED, **(dict(loc="mu", scale="sigma") if case == "TRPO" else {}))
+        for old, new in (("value_target", "target"), ("advantage", "adv"), ("action_log_prob", "old"),
+                         ("loc", "mu"), ("scale", "sigma")):
             renamed_td.rename_key_(old, new)
     renamed_loss.set_keys(**keys)
     assert set(renamed_loss.in_keys) - set(renamed_td.keys(True, True)) == set(), renamed_loss.in_keys
@@ -352,9 +379,17 @@ def test_set_keys_renames_every_key_a_loss_reads(case):
     expected = loss(td)
     torch.manual_seed(1)
     output = renamed_loss(renamed_td)
+    assert {key for key in expected.keys() if key.startswith("loss_")} >= set(loss.out_keys) - {"v"}
     for key in expected.keys():
         if key.startswith("loss_"):
             torch.testing.assert_close(output[key], expected[key])
+    if on_policy:  # the entries recorded at collection go under the renamed keys too
+        if case == "TRPO":
+            torch.testing.assert_close(renamed_loss.kl(renamed_td), loss.kl(td))
+        fresh = renamed_td.exclude("old", "mu", "sigma")
+        renamed_loss.record_old_policy(fresh)
+        recorded = {"old", "mu", "sigma"} if case == "TRPO" else {"old"}
+        assert recorded <= set(fresh.keys()) and not {"action_log_prob", "loc", "scale"} & set(fresh.keys())
     with pytest.raises(ValueError):
         renamed_loss.set_keys(observation="obs")
 

@@ -236,10 +236,13 @@ def test_update_uses_pre_update_critic_and_normalizer(agent_class):
         log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
     weights = agent.model.critic.module.torso[0].weight.detach().clone()
     metrics = agent.update(batch, 128)
-    # Values and acting-time log-probs / loc / scale come from the networks before any step.
+    # Values and acting-time log-probs (and TRPO's loc / scale) come from the networks before any step.
     assert torch.equal(batch.get("state_value"), expected)
     assert torch.equal(batch.get("action_log_prob"), log_prob) and batch.get("action_log_prob").shape == (2, 64)
-    assert torch.equal(batch.get("loc"), loc) and torch.equal(batch.get("scale"), scale)
+    if agent_class is TRPO:
+        assert torch.equal(batch.get("loc"), loc) and torch.equal(batch.get("scale"), scale)
+    else:  # only the entries its loss reads
+        assert "loc" not in batch.keys()
     assert not torch.equal(weights, agent.model.critic.module.torso[0].weight)
     observations = batch.get("observation").reshape(-1, 3).double()
     assert torch.allclose(normalizer.mean.double(), observations.mean(0), atol=1e-5)  # updated at the end
@@ -322,8 +325,8 @@ def test_ppo_kl_early_stop_after_the_step():
 
 
 def test_ppo_without_early_stop_runs_80_actor_iterations():
-    loss = lambda actor: losses.ClippedRatioLoss(actor, kl_threshold=float("inf"))  # noqa: E731
-    agent = initialized(PPO(replay=Segment(size=32), actor_loss=loss))
+    loss = lambda actor, critic: losses.ClippedRatioLoss(actor, critic, kl_threshold=float("inf"))  # noqa: E731
+    agent = initialized(PPO(replay=Segment(size=32), loss=loss))
     metrics = agent.update(collected_batch(agent, steps=32), 64)
     assert metrics["actor/iterations"] == 80 and not metrics["actor/stop"].any()
 
@@ -338,7 +341,7 @@ def trpo_problem(action_size=2, kl_reduction="mean", seed=0):
         batch.update({"loc": loc, "scale": scale, "action_log_prob": log_prob})
         agent.replay.compute_returns(agent.model.critic.module(batch.get("observation")),
                                      agent.model.critic.module(batch.get(("next", "observation"))))
-    loss = losses.TRPOLoss(agent.model.actor, kl_reduction=kl_reduction)
+    loss = losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction=kl_reduction)
     return agent, loss, agent.replay.get_full(*loss.in_keys)
 
 
@@ -348,12 +351,12 @@ def test_trpo_step_respects_the_trust_region(kl_reduction):
     optimizer = losses.ConjugateGradient(agent.model.actor.parameters())
     start = torch.cat([p.detach().reshape(-1).clone() for p in agent.model.actor.parameters()])
     with torch.no_grad():
-        start_loss = loss(batch).get("loss_objective")
+        start_loss = loss.actor_loss(batch)["loss_objective"]
         assert loss.kl(batch) < 1e-6  # the stored loc/scale are the current policy's
     result = optimizer.step(loss, batch)
     after = torch.cat([p.detach().reshape(-1) for p in agent.model.actor.parameters()])
     with torch.no_grad():
-        kl, new_loss = loss.kl(batch), loss(batch).get("loss_objective")
+        kl, new_loss = loss.kl(batch), loss.actor_loss(batch)["loss_objective"]
     steps = int(result.get("backtrack_steps"))
     assert 1 <= steps <= 11
     if steps <= 10:  # a candidate was accepted
@@ -366,7 +369,7 @@ def test_trpo_step_respects_the_trust_region(kl_reduction):
 
 def test_trpo_kl_sum_is_action_dims_times_mean():
     agent, loss, batch = trpo_problem(action_size=2)
-    summed = losses.TRPOLoss(agent.model.actor, kl_reduction="sum")
+    summed = losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction="sum")
     with torch.no_grad():
         for parameter in agent.model.actor.parameters():
             parameter.add_(0.05 * torch.randn_like(parameter))
@@ -377,7 +380,7 @@ def test_trpo_kl_sum_is_action_dims_times_mean():
     assert torch.allclose(mean, by_hand.mean()) and torch.allclose(total, by_hand.sum(-1).mean())
     assert torch.allclose(total, 2 * mean)
     with pytest.raises(ValueError, match="kl_reduction"):
-        losses.TRPOLoss(agent.model.actor, kl_reduction="max")
+        losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction="max")
 
 
 def test_trpo_restores_the_parameters_when_no_candidate_is_accepted():
@@ -386,7 +389,7 @@ def test_trpo_restores_the_parameters_when_no_candidate_is_accepted():
             return super().kl(tensordict) + 1.0
 
     agent, _, batch = trpo_problem()
-    loss = NeverInside(agent.model.actor)
+    loss = NeverInside(agent.model.actor, agent.model.critic)
     start = [p.detach().clone() for p in agent.model.actor.parameters()]
     result = losses.ConjugateGradient(agent.model.actor.parameters()).step(loss, batch)
     assert int(result.get("backtrack_steps")) == 11

@@ -9,7 +9,6 @@ from torchrl.envs.utils import ExplorationType
 from tonic_trl import losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
 from tonic_trl.agents.ddpg import build
-from tonic_trl.losses.common import distribution, log_prob, policy_parameters
 
 
 def default_model(observation_size, action_size, discrete=False):
@@ -44,21 +43,21 @@ class A2C(Agent):
     Overrides, as in Tonic: `model` is a `models.ActorCritic` (a ProbabilisticActor over a
     Gaussian, or a Categorical on a discrete spec, and a ValueOperator writing "state_value")
     or `model(observation_size, action_size)` builds one (on a discrete spec
-    `model(observation_size, action_count, discrete=True)`); `actor_loss(actor)` / `critic_loss(critic)` return LossModules;
+    `model(observation_size, action_count, discrete=True)`); `loss(actor, critic)` returns a
+    `losses.OnPolicyLoss`, whose `actor_loss` and `critic_loss` the agent steps;
     `actor_optimizer(params)` / `critic_optimizer(params)` return optimizers; `replay` is a Segment.
     """
 
     test_exploration = ExplorationType.RANDOM  # Tonic tests on-policy agents with sampled actions
 
-    def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
-                 actor_optimizer=None, critic_optimizer=None, **options):
+    def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, critic_optimizer=None,
+                 **options):
         super().__init__(**options)
         self.model = model or default_model
         self.replay = replay or replays.Segment()
-        self.actor_loss = actor_loss or losses.StochasticPolicyGradientLoss
-        self.critic_loss = critic_loss or losses.VRegressionLoss
-        self.actor_optimizer = actor_optimizer or optimizers.adam(3e-4)
-        self.critic_optimizer = critic_optimizer or optimizers.adam(1e-3)
+        self.loss_fn = loss or losses.StochasticPolicyGradientLoss
+        self.actor_optimizer_fn = actor_optimizer or optimizers.adam(3e-4)
+        self.critic_optimizer_fn = critic_optimizer or optimizers.adam(1e-3)
 
     @property
     def steps_between_updates(self):
@@ -71,28 +70,24 @@ class A2C(Agent):
         with self.building(seeding.derive(seed, 0)):  # the initial weights depend on the seed only
             self.model = build(self.model, models.observation_size(observation_spec),
                                action_spec.space.n if discrete else action_spec.shape[-1], **options)
-            self.actor_loss = self.actor_loss(self.model.actor)
-            self.critic_loss = self.critic_loss(self.model.critic)
-        self.place(self.model, self.actor_loss, self.critic_loss)
-        self.compile_calls(self.actor_loss, "forward")
-        self.compile_calls(self.critic_loss, "forward")
+            self.loss = self.loss_fn(self.model.actor, self.model.critic)
+        self.place(self.model, self.loss)
+        self.compile_calls(self.loss, "critic_loss", "actor_loss")
         actor = self.model.actor
         own = isinstance(actor, models.SamplingActor)  # which draws from its own generators
         self.policy = actor.reseed(seeding.derive(seed, 1)) if own else actor
         self.test_policy = actor.acting(seeding.derive(seed, 2)) if own else actor
         self.replay.initialize(seeding.derive(seed, 3), self.device)
-        self.actor_optimizer = self.actor_optimizer(self.model.actor.parameters())
-        self.critic_optimizer = self.critic_optimizer(self.model.critic.parameters())
+        self.actor_optimizer = self.actor_optimizer_fn(self.model.actor.parameters())
+        self.critic_optimizer = self.critic_optimizer_fn(self.model.critic.parameters())
 
     def update(self, batch, steps):
         normalizer = self.model.observation_normalizer
         if normalizer is not None:
             normalizer.record(batch.get("observation"))  # the acted-on observations
         with torch.no_grad():  # the networks and normalizer as they were during collection
-            policy = distribution(self.model.actor, batch)
-            batch.update({**policy_parameters(policy), "action_log_prob": log_prob(policy, batch.get("action"))})
-            values = self.critic_loss.values(batch)
-            next_values = self.critic_loss.values(batch.get("next"))
+            self.loss.record_old_policy(batch)
+            values, next_values = self.loss.values(batch), self.loss.values(batch.get("next"))
         self.replay.store(batch)
         self.replay.compute_returns(values, next_values)
         # Tonic skips actor steps when every advantage is 0 (an Adam step is not a no-op then).
@@ -103,20 +98,22 @@ class A2C(Agent):
         return metrics
 
     def _update_actor_critic(self):
-        actor = self._actor_step(self.replay.get_full(*self.actor_loss.in_keys))
+        actor = self._actor_step(self.replay.get_full(*self.loss.in_keys))
         return {**_stack("actor", [actor]), **self._update_critic()}
 
     def _update_critic(self):
-        critic = [optimizers.step(self.critic_loss(batch), self.critic_optimizer)
-                  for batch in self.replay.get(*self.critic_loss.in_keys)]
+        critic = [self._critic_step(batch) for batch in self.replay.get(*self.loss.in_keys)]
         return {**_stack("critic", critic), "critic/iterations": len(critic)}
 
     def _actor_step(self, batch):
         """A gradient step of the actor; without one (every advantage 0) just its loss's metrics."""
         if self._train_actor:
-            return optimizers.step(self.actor_loss(batch), self.actor_optimizer)
+            return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer)
         with torch.no_grad():
-            return dict(self.actor_loss(batch).items())
+            return self.loss.actor_loss(batch)
+
+    def _critic_step(self, batch):
+        return optimizers.step(self.loss.critic_loss(batch), self.critic_optimizer)
 
     def stateful(self):
         return {"model": self.model, "actor_optimizer": self.actor_optimizer,

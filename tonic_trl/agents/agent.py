@@ -74,7 +74,7 @@ class Agent:
 
     def compile_calls(self, owner, *names):
         """With the `compile` option, replaces the methods `names` of `owner` (a loss: its
-        "forward", or an off-policy loss's "critic_loss" and "actor_loss") by compiled ones."""
+        "critic_loss" and "actor_loss") by compiled ones."""
         if self.compile:
             for name in names:
                 setattr(owner, name, devices.compiled(getattr(owner, name), self.compile))

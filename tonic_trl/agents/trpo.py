@@ -11,16 +11,16 @@ class TRPO(A2C):
     KL limit of 0.01 and backtracking (losses.ConjugateGradient), instead of an Adam step;
     the critic still takes 80 steps. `actor_optimizer(params)` returns the ConjugateGradient,
     e.g. `lambda params: tonic_trl.losses.ConjugateGradient(params, constraint_threshold=0.02)`;
-    `actor_loss=lambda actor: tonic_trl.losses.TRPOLoss(actor, kl_reduction="sum")` sums the KL
-    over action dims as Tonic's TensorFlow version did (the default averages, as its torch one).
+    `loss=lambda actor, critic: tonic_trl.losses.TRPOLoss(actor, critic, kl_reduction="sum")` sums
+    the KL over action dims as Tonic's TensorFlow version did (the default averages, as its torch one).
     """
 
-    def __init__(self, model=None, replay=None, actor_loss=None, critic_loss=None,
-                 actor_optimizer=None, critic_optimizer=None, **options):
-        super().__init__(model=model, replay=replay, actor_loss=actor_loss or losses.TRPOLoss,
-                         critic_loss=critic_loss, actor_optimizer=actor_optimizer or losses.ConjugateGradient,
+    def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, critic_optimizer=None,
+                 **options):
+        super().__init__(model=model, replay=replay, loss=loss or losses.TRPOLoss,
+                         actor_optimizer=actor_optimizer or losses.ConjugateGradient,
                          critic_optimizer=critic_optimizer, **options)
 
     def _update_actor_critic(self):
-        actor = self.actor_optimizer.step(self.actor_loss, self.replay.get_full(*self.actor_loss.in_keys))
+        actor = self.actor_optimizer.step(self.loss, self.replay.get_full(*self.loss.in_keys))
         return {**_stack("actor", [actor]), **self._update_critic()}

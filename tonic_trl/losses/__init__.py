@@ -2,9 +2,9 @@
 
 Each agent issue appends its imports here."""
 
+from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss, OnPolicyLoss  # noqa: E402
 from tonic_trl.losses.policy_gradient import ClippedRatioLoss, StochasticPolicyGradientLoss  # noqa: E402
 from tonic_trl.losses.trpo import ConjugateGradient, TRPOLoss  # noqa: E402
-from tonic_trl.losses.v_regression import VRegressionLoss  # noqa: E402
 from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss  # noqa: E402
 from tonic_trl.losses.distributional import D4PGLoss, TD4Loss, categorical_projection  # noqa: E402
 from tonic_trl.losses.sac import SACLoss  # noqa: E402

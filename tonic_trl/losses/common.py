@@ -1,5 +1,6 @@
-"""What the losses share: reading any TorchRL module, the target networks that TorchRL's
-`SoftUpdate`/`HardUpdate` find, and the off-policy loss protocol.
+"""What the losses share: reading any TorchRL module, the loss protocol of every agent
+(`ActorCriticLoss`), the target networks that TorchRL's `SoftUpdate`/`HardUpdate` find
+(`OffPolicyLoss`), and the on-policy critic and policy reading (`OnPolicyLoss`).
 
 Networks are TensorDict modules read by their `in_keys`. A plain `TensorDictModule`
 (`ValueOperator`, `Actor`, ours) is called on its module directly, which is what its
@@ -11,11 +12,14 @@ terminated flag, priorities, and the key a critic writes.
 
 import contextlib
 import copy
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictParams
 from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
 from torch import nn
+from torch.nn import functional
 from torchrl.objectives import LossModule
 
 from tonic_trl.models.ensemble import Ensemble
@@ -105,7 +109,26 @@ def no_weight_gradients(module):
             parameter.requires_grad_(True)
 
 
-class OffPolicyLoss(LossModule):
+class ActorCriticLoss(LossModule):
+    """The protocol of every loss an agent steps: `critic_loss(td)` and `actor_loss(td)` each
+    return a dict of loss_* entries and metrics, which the agent steps in its own order
+    (`optimizers.step`); TorchRL's `forward(td)` returns both in one TensorDict, the metrics
+    detached (summable: the actor loss gets no critic-weight gradients)."""
+
+    def critic_loss(self, tensordict):
+        raise NotImplementedError
+
+    def actor_loss(self, tensordict):
+        raise NotImplementedError
+
+    def forward(self, tensordict):
+        critic = self.critic_loss(tensordict)
+        actor = self.actor_loss(tensordict)
+        return TensorDict({**{key: value if key.startswith("loss_") else value.detach() for key, value in critic.items()},
+                           **{key: value if key.startswith("loss_") else value.detach() for key, value in actor.items()}})
+
+
+class OffPolicyLoss(ActorCriticLoss):
     """An actor and critics with target copies: the base of the DDPG family, SAC and MPO.
 
     `qvalue_network` is one critic, a list of critics (used as given, each trained), or a
@@ -114,10 +137,6 @@ class OffPolicyLoss(LossModule):
     losses do. The targets are frozen copies; their parameters are exposed as
     `target_actor_network_params` / `target_qvalue_network_params` (the same tensors), next
     to `actor_network_params` / `qvalue_network_params`, which is what SoftUpdate steps.
-
-    Protocol: `critic_loss(td)` and `actor_loss(td)` return dicts whose loss_* entries an
-    agent steps in its own order (`optimizers.step`); `forward(td)` returns both in one TensorDict
-    (summable: the actor loss gets no critic-weight gradients).
     """
 
     def __init__(self, actor_network, qvalue_network, num_qvalue_nets=1, target_coeff=0.005, gamma=0.99,
@@ -208,12 +227,6 @@ class OffPolicyLoss(LossModule):
         outputs = [output if self._stacked(critic) else output[None] for critic, output in zip(critics, outputs)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
 
-    def forward(self, tensordict):
-        critic = self.critic_loss(tensordict)
-        actor = self.actor_loss(tensordict)
-        return TensorDict({**{key: value if key.startswith("loss_") else value.detach() for key, value in critic.items()},
-                           **{key: value if key.startswith("loss_") else value.detach() for key, value in actor.items()}})
-
 
 def _fresh_copies(network, number):
     """`number` critics like `network`, each freshly initialized (as TorchRL's losses do)."""
@@ -225,3 +238,98 @@ def _fresh_copies(network, number):
                 layer.reset_parameters()
         copies.append(copied)
     return copies
+
+
+def value_regression(values, returns):
+    """Tonic's VRegression: mean((V(s) - G)^2)."""
+    return functional.mse_loss(values, returns)
+
+
+def approximate_kl(old_log_prob, log_prob):
+    """mean(log pi_old(a|s) - log pi(a|s)): KL(pi_old || pi) estimated on the segment's actions."""
+    return (old_log_prob - log_prob.detach()).mean()
+
+
+class OnPolicyLoss(ActorCriticLoss):
+    """An actor and its state-value critic trained on a segment: the base of A2C's, PPO's and
+    TRPO's losses, which differ only in `actor_loss`.
+
+    `actor_network` is a ProbabilisticActor over a Gaussian (Normal, IndependentNormal or
+    TanhNormal, read through `get_dist`) or a Categorical (discrete actions);
+    `critic_network` is a TensorDict module (e.g. a ValueOperator) writing V(s) [..., 1].
+    The segment holds the actions, their advantages A, the lambda-returns G and
+    log pi_old(a|s), written by `record_old_policy` when the segment was collected.
+
+    `critic_loss(td)`: Tonic's VRegression, loss_critic = mean((V(s) - G)^2), and "v", the mean
+    V(s); `values(td)` is V(s), which the returns bootstrap from. `actor_loss(td)`: the
+    subclass's loss_objective, minus `entropy_coeff` times the mean entropy (0, as in Tonic).
+    Log-probs are summed over the action dims; the metrics' entropy and std are those of the
+    Gaussian under the policy, averaged over dims and batch as Tonic's torch code does (a
+    categorical's entropy is averaged over the batch; it has no std).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        action: NestedKey = "action"
+        advantage: NestedKey = "advantage"
+        sample_log_prob: NestedKey = "action_log_prob"
+        value: NestedKey = "state_value"
+        value_target: NestedKey = "value_target"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network, critic_network, entropy_coeff=0.0):
+        super().__init__()
+        self.actor_network, self.critic_network = actor_network, critic_network
+        self.entropy_coeff = entropy_coeff
+
+    @property
+    def in_keys(self):
+        keys = self.tensor_keys
+        return list(dict.fromkeys([*self.actor_network.in_keys, *self.critic_network.in_keys, keys.action,
+                                   keys.advantage, keys.sample_log_prob, keys.value_target]))
+
+    @property
+    def out_keys(self):
+        return ["loss_critic", "loss_objective"]
+
+    # The critic.
+    def values(self, tensordict):
+        """V(s) [..., 1] for the states of `tensordict`."""
+        return evaluate(self.critic_network, inputs(self.critic_network, tensordict), self.tensor_keys.value)
+
+    def critic_loss(self, tensordict):
+        values = self.values(tensordict)
+        return {"loss_critic": value_regression(values, tensordict.get(self.tensor_keys.value_target)),
+                "v": values.detach().mean()}
+
+    # The policy.
+    @torch.no_grad()
+    def record_old_policy(self, tensordict):
+        """Writes into the collected `tensordict` what `actor_loss` will need of the collecting
+        policy pi_old: log pi_old(a|s). Returns pi_old(. | s)."""
+        keys = self.tensor_keys
+        policy = distribution(self.actor_network, tensordict)
+        tensordict.set(keys.sample_log_prob, log_prob(policy, tensordict.get(keys.action)))
+        return policy
+
+    def log_probs(self, tensordict):
+        """(pi(. | s), log pi(a|s), log pi_old(a|s))."""
+        keys = self.tensor_keys
+        policy = distribution(self.actor_network, tensordict)
+        return policy, log_prob(policy, tensordict.get(keys.action)), tensordict.get(keys.sample_log_prob)
+
+    def advantages(self, tensordict):
+        return tensordict.get(self.tensor_keys.advantage).squeeze(-1)
+
+    def with_entropy_bonus(self, objective, policy):
+        """objective - entropy_coeff * mean entropy of pi (no term at Tonic's 0)."""
+        return objective if self.entropy_coeff == 0 else objective - self.entropy_coeff * entropy(policy).mean()
+
+    def with_metrics(self, objective, policy, log_prob, old_log_prob, **metrics):
+        """The actor loss's dict: loss_objective (with the entropy bonus), the approximate KL, the
+        entropy and, for a Gaussian, the mean std."""
+        std = {} if categorical(policy) else {"std": gaussian(policy).stddev.mean().detach()}
+        return {"loss_objective": self.with_entropy_bonus(objective, policy),
+                "kl": approximate_kl(old_log_prob, log_prob), "entropy": entropy(policy).mean().detach(),
+                **std, **metrics}

@@ -18,36 +18,35 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import categorical, distribution, entropy, gaussian
-from tonic_trl.losses.policy_gradient import StochasticPolicyGradientLoss
+from tonic_trl.losses.common import OnPolicyLoss, categorical, distribution, gaussian, policy_parameters
 
 
-class TRPOLoss(StochasticPolicyGradientLoss):
-    """loss_objective = -mean(exp(log pi - log pi_old) * A) - entropy_coeff * entropy, and
-    `kl(tensordict)`: KL(pi || pi_old) of the Gaussians under the policies (for a tanh-squashed
-    one, the same as of the squashed ones), pi_old rebuilt from the "loc" and "scale" stored
-    with the segment; of a categorical actor's categoricals, from the stored "logits"."""
+def importance_weighted_objective(ratio, advantage):
+    """-mean(r A), r = pi(a|s) / pi_old(a|s): the surrogate whose gradient at pi = pi_old is
+    the policy gradient's."""
+    return -(ratio * advantage).mean()
+
+
+class TRPOLoss(OnPolicyLoss):
+    """Actor loss_objective = -mean(exp(log pi - log pi_old) A), and `kl(tensordict)`:
+    KL(pi || pi_old) of the Gaussians under the policies (for a tanh-squashed one, the same as
+    of the squashed ones), pi_old rebuilt from the "loc" and "scale" stored with the segment;
+    of a categorical actor's categoricals, from the stored "logits". `record_old_policy` stores
+    them. The critic is Tonic's VRegression (`OnPolicyLoss`)."""
 
     @dataclass
-    class _AcceptedKeys(StochasticPolicyGradientLoss._AcceptedKeys):
+    class _AcceptedKeys(OnPolicyLoss._AcceptedKeys):
         loc: NestedKey = "loc"
         scale: NestedKey = "scale"
         logits: NestedKey = "logits"
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, entropy_coeff=0.0, kl_reduction="mean"):
-        super().__init__(actor_network, entropy_coeff)
+    def __init__(self, actor_network, critic_network, entropy_coeff=0.0, kl_reduction="mean"):
+        super().__init__(actor_network, critic_network, entropy_coeff)
         if kl_reduction not in ("mean", "sum"):
             raise ValueError(f"kl_reduction must be 'mean' or 'sum', not {kl_reduction!r}")
         self.kl_reduction = kl_reduction
-
-    def forward(self, tensordict):
-        log_prob, old_log_prob, policy = self._log_probs(tensordict)
-        loss = -(torch.exp(log_prob - old_log_prob) * self._advantage(tensordict)).mean()
-        if self.entropy_coeff != 0:
-            loss = loss - self.entropy_coeff * entropy(policy).mean()
-        return TensorDict(loss_objective=loss)
 
     @property
     def in_keys(self):
@@ -58,6 +57,20 @@ class TRPOLoss(StochasticPolicyGradientLoss):
         """Whether the actor's distribution is categorical (read from its class, no forward)."""
         classes = [getattr(module, "distribution_class", None) for module in self.actor_network.modules()]
         return any(isinstance(cls, type) and issubclass(cls, torch.distributions.Categorical) for cls in classes)
+
+    def actor_loss(self, tensordict):
+        policy, log_prob, old_log_prob = self.log_probs(tensordict)
+        ratio = torch.exp(log_prob - old_log_prob)
+        return {"loss_objective": self.with_entropy_bonus(
+            importance_weighted_objective(ratio, self.advantages(tensordict)), policy)}
+
+    @torch.no_grad()
+    def record_old_policy(self, tensordict):
+        """Also stores pi_old's parameters, from which `kl` rebuilds it."""
+        policy = super().record_old_policy(tensordict)
+        for name, value in policy_parameters(policy).items():
+            tensordict.set(getattr(self.tensor_keys, name), value)
+        return policy
 
     def kl(self, tensordict):
         keys = self.tensor_keys
@@ -108,7 +121,7 @@ class ConjugateGradient:
         """One TRPO step of `loss_module` (a TRPOLoss) on `tensordict`; returns its metrics
         "loss", "kl" (at the kept parameters) and "backtrack_steps"."""
         parameters = self.parameters
-        loss = loss_module(tensordict).get("loss_objective")
+        loss = loss_module.actor_loss(tensordict)["loss_objective"]
         gradient = _flat(torch.autograd.grad(loss, parameters))
         if not bool(gradient.square().sum() > 0):
             zero = gradient.new_zeros(())
@@ -125,13 +138,13 @@ class ConjugateGradient:
         with torch.no_grad():
             for index in range(self.backtrack_steps):
                 self._assign(start - step_size * self.backtrack_coefficient ** index * direction)
-                kl, loss = loss_module.kl(tensordict), loss_module(tensordict).get("loss_objective")
+                kl, loss = loss_module.kl(tensordict), loss_module.actor_loss(tensordict)["loss_objective"]
                 if bool((kl <= self.constraint_threshold) & (loss <= start_loss)):  # one read
                     steps = index + 1
                     break
             else:
                 self._assign(start)
-                kl, loss = loss_module.kl(tensordict), loss_module(tensordict).get("loss_objective")
+                kl, loss = loss_module.kl(tensordict), loss_module.actor_loss(tensordict)["loss_objective"]
                 steps = self.backtrack_steps + 1
         return TensorDict(loss=loss, kl=kl, backtrack_steps=torch.tensor(float(steps), device=loss.device))
 
