@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import tonic_trl
-from tonic_trl import checkpoint, losses
+from tonic_trl import checkpoint, losses, optimizers
 from tonic_trl.agents import A2C, PPO, TRPO
 from tonic_trl.envs import Gym, distribute
 from tonic_trl.replays import Segment
@@ -329,6 +329,54 @@ def test_ppo_without_early_stop_runs_80_actor_iterations():
     agent = initialized(PPO(replay=Segment(size=32), loss=loss))
     metrics = agent.update(collected_batch(agent, steps=32), 64)
     assert metrics["actor/iterations"] == 80 and not metrics["actor/stop"].any()
+
+
+def test_ppo_stop_on_device_equals_the_host_read_stop_without_reading_it(monkeypatch):
+    """PPO(stop_on_device=True) over two segments whose actor stops early: the same metrics,
+    weights, Adam state and generators as the host-read stop, and no bool()/item() of a tensor
+    while the iterations run (the host-read stop takes one per actor iteration)."""
+    reads = []
+    for name in ("__bool__", "item"):
+        original = getattr(torch.Tensor, name)
+        monkeypatch.setattr(torch.Tensor, name, lambda self, _original=original: reads.append(1) or _original(self))
+
+    def run(stop_on_device):
+        agent = initialized(PPO(replay=Segment(size=64), actor_optimizer=optimizers.adam(1e-4),
+                                stop_on_device=stop_on_device))
+        update, counts, metrics = agent._update_actor_critic, [], []
+
+        def counted():
+            reads.clear()
+            output = update()
+            counts.append(len(reads))
+            return output
+
+        agent._update_actor_critic = counted
+        for seed in (0, 1):
+            metrics.append(agent.update(collected_batch(agent, seed=seed), 128 * (seed + 1)))
+        return agent, metrics, counts
+
+    (host, host_metrics, host_reads), (device, device_metrics, device_reads) = run(False), run(True)
+    iterations = [metrics["actor/iterations"] for metrics in host_metrics]
+    assert all(1 < count < 80 for count in iterations), iterations  # the stop took effect
+    assert host_reads == iterations and device_reads == [0, 0]
+    assert_same(device_metrics, host_metrics, "metrics")
+    assert_same(device.state_dict(), host.state_dict(), "agent")
+    with pytest.raises(TypeError, match="fused optimizer"):
+        initialized(PPO(replay=Segment(size=64), actor_optimizer=lambda p: torch.optim.Adam(p, lr=1e-4),
+                        stop_on_device=True)).update(collected_batch(initialized(PPO())), 128)
+
+
+def test_ppo_stop_on_device_gives_the_same_log():
+    argv = ["--environment", PENDULUM, "--seed", "1", "--trainer",
+            "tonic_trl.Trainer(steps=2000, epoch_steps=1000, save_steps=2000, test_episodes=1, show_progress=False)"]
+    logs = []
+    for option in ("False", "True"):
+        agent = f"tonic_trl.agents.PPO(replay=tonic_trl.replays.Segment(size=1000), stop_on_device={option})"
+        assert main(["--agent", agent, "--name", option, *argv]) == 0
+        logs.append(read_log(os.path.join("Pendulum-v1", option, "1")))
+    assert float(logs[0][0]["actor/iterations"]) < 80  # the first segment stops early
+    assert without_time(logs[1]) == without_time(logs[0])
 
 
 def trpo_problem(action_size=2, kl_reduction="mean", seed=0):

@@ -31,7 +31,8 @@ class Adam(torch.optim.Adam):
 
     def _lean_path(self, closure):
         """The cached (params, exp_avgs, exp_avg_sqs, steps) when the lean step applies."""
-        if (closure is not None or len(self.param_groups) > 1 or self._optimizer_step_pre_hooks
+        if (closure is not None or len(self.param_groups) > 1 or getattr(self, "grad_scale", None) is not None
+                or self._optimizer_step_pre_hooks
                 or self._optimizer_step_post_hooks or torch_optimizer._global_optimizer_pre_hooks
                 or torch_optimizer._global_optimizer_post_hooks):
             return None
@@ -56,11 +57,14 @@ class Adam(torch.optim.Adam):
         params, exp_avgs, exp_avg_sqs, steps = lists
         group = self.param_groups[0]
         beta1, beta2 = group["betas"]
+        found_inf = getattr(self, "found_inf", None)  # 1: the kernel changes nothing (set by `step(skip=...)`)
         torch._foreach_add_(steps, 1)
         fused = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
         fused(params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=group["lr"], beta1=beta1, beta2=beta2,
               weight_decay=group["weight_decay"], eps=group["eps"], amsgrad=False, maximize=group["maximize"],
-              grad_scale=None, found_inf=None)
+              grad_scale=None, found_inf=found_inf)
+        if found_inf is not None:  # a skipped step is not counted, as in torch's fused Adam
+            torch._foreach_sub_(steps, [found_inf] * len(steps))
         return None
 
     step.hooked = True  # keeps Optimizer.__init__ from wrapping it: the fallback above runs the hooks
@@ -73,11 +77,13 @@ class Adam(torch.optim.Adam):
         return None
 
 
-def step(output, *optimizers, max_grad_norm=None):
+def step(output, *optimizers, max_grad_norm=None, skip=None):
     """One gradient step: back-propagates the sum of the loss_* entries of `output` (a loss's
     mapping or TensorDict) into the optimizers' parameters and steps each of them; returns
     the entries detached (the metrics to log). With `max_grad_norm`, the gradients of all
-    those parameters are first scaled down to that total norm at most."""
+    those parameters are first scaled down to that total norm at most. With `skip`, a 0-d
+    float tensor on the parameters' device, the step is undone where it is 1: parameters and
+    optimizer state are left as they were, decided on the device without a host read."""
     for optimizer in optimizers:
         optimizer.zero_grad(set_to_none=True)
     terms = [value for key, value in output.items() if key.startswith("loss_")]
@@ -89,8 +95,25 @@ def step(output, *optimizers, max_grad_norm=None):
         torch.nn.utils.clip_grad_norm_([parameter for optimizer in optimizers for group in optimizer.param_groups
                                         for parameter in group["params"]], max_grad_norm, foreach=True)
     for optimizer in optimizers:
-        optimizer.step()
+        if skip is None:
+            optimizer.step()
+        else:
+            _step_unless(optimizer, skip)
     return {key: value.detach() for key, value in output.items()}
+
+
+def _step_unless(optimizer, skip):
+    """optimizer.step() with the fused kernels' found_inf flag (how AMP's GradScaler skips a
+    step on inf gradients without a host read): where it is 1 the kernel returns at once and
+    the step count is taken back. Only fused optimizers have it."""
+    if not all(group.get("fused") for group in optimizer.param_groups):
+        raise TypeError(f"a step skipped on the device needs a fused optimizer (tonic_trl.optimizers.Adam or "
+                        f"torch.optim.Adam(fused=True)), not {type(optimizer).__name__} without fused=True")
+    optimizer.found_inf = skip
+    try:
+        optimizer.step()
+    finally:
+        del optimizer.found_inf
 
 
 def _hooked(step):

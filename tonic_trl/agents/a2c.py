@@ -105,10 +105,11 @@ class A2C(Agent):
         critic = [self._critic_step(batch) for batch in self.replay.get(*self.loss.in_keys)]
         return {**_stack("critic", critic), "critic/iterations": len(critic)}
 
-    def _actor_step(self, batch):
-        """A gradient step of the actor; without one (every advantage 0) just its loss's metrics."""
+    def _actor_step(self, batch, skip=None):
+        """A gradient step of the actor (undone on the device where `skip` is 1, see
+        `optimizers.step`); without one (every advantage 0) just its loss's metrics."""
         if self._train_actor:
-            return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer)
+            return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer, skip=skip)
         with torch.no_grad():
             return self.loss.actor_loss(batch)
 
