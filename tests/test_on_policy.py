@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import tonic_trl
-from tonic_trl import checkpoint, losses
+from tonic_trl import checkpoint, losses, optimizers
 from tonic_trl.agents import A2C, PPO, TRPO
 from tonic_trl.envs import Gym, distribute
 from tonic_trl.replays import Segment
@@ -236,10 +236,13 @@ def test_update_uses_pre_update_critic_and_normalizer(agent_class):
         log_prob = torch.distributions.Normal(loc, scale).log_prob(batch.get("action")).sum(-1)
     weights = agent.model.critic.module.torso[0].weight.detach().clone()
     metrics = agent.update(batch, 128)
-    # Values and acting-time log-probs / loc / scale come from the networks before any step.
+    # Values and acting-time log-probs (and TRPO's loc / scale) come from the networks before any step.
     assert torch.equal(batch.get("state_value"), expected)
     assert torch.equal(batch.get("action_log_prob"), log_prob) and batch.get("action_log_prob").shape == (2, 64)
-    assert torch.equal(batch.get("loc"), loc) and torch.equal(batch.get("scale"), scale)
+    if agent_class is TRPO:
+        assert torch.equal(batch.get("loc"), loc) and torch.equal(batch.get("scale"), scale)
+    else:  # only the entries its loss reads
+        assert "loc" not in batch.keys()
     assert not torch.equal(weights, agent.model.critic.module.torso[0].weight)
     observations = batch.get("observation").reshape(-1, 3).double()
     assert torch.allclose(normalizer.mean.double(), observations.mean(0), atol=1e-5)  # updated at the end
@@ -322,10 +325,58 @@ def test_ppo_kl_early_stop_after_the_step():
 
 
 def test_ppo_without_early_stop_runs_80_actor_iterations():
-    loss = lambda actor: losses.ClippedRatioLoss(actor, kl_threshold=float("inf"))  # noqa: E731
-    agent = initialized(PPO(replay=Segment(size=32), actor_loss=loss))
+    loss = lambda actor, critic: losses.ClippedRatioLoss(actor, critic, kl_threshold=float("inf"))  # noqa: E731
+    agent = initialized(PPO(replay=Segment(size=32), loss=loss))
     metrics = agent.update(collected_batch(agent, steps=32), 64)
     assert metrics["actor/iterations"] == 80 and not metrics["actor/stop"].any()
+
+
+def test_ppo_stop_on_device_equals_the_host_read_stop_without_reading_it(monkeypatch):
+    """PPO(stop_on_device=True) over two segments whose actor stops early: the same metrics,
+    weights, Adam state and generators as the host-read stop, and no bool()/item() of a tensor
+    while the iterations run (the host-read stop takes one per actor iteration)."""
+    reads = []
+    for name in ("__bool__", "item"):
+        original = getattr(torch.Tensor, name)
+        monkeypatch.setattr(torch.Tensor, name, lambda self, _original=original: reads.append(1) or _original(self))
+
+    def run(stop_on_device):
+        agent = initialized(PPO(replay=Segment(size=64), actor_optimizer=optimizers.adam(1e-4),
+                                stop_on_device=stop_on_device))
+        update, counts, metrics = agent._update_actor_critic, [], []
+
+        def counted():
+            reads.clear()
+            output = update()
+            counts.append(len(reads))
+            return output
+
+        agent._update_actor_critic = counted
+        for seed in (0, 1):
+            metrics.append(agent.update(collected_batch(agent, seed=seed), 128 * (seed + 1)))
+        return agent, metrics, counts
+
+    (host, host_metrics, host_reads), (device, device_metrics, device_reads) = run(False), run(True)
+    iterations = [metrics["actor/iterations"] for metrics in host_metrics]
+    assert all(1 < count < 80 for count in iterations), iterations  # the stop took effect
+    assert host_reads == iterations and device_reads == [0, 0]
+    assert_same(device_metrics, host_metrics, "metrics")
+    assert_same(device.state_dict(), host.state_dict(), "agent")
+    with pytest.raises(TypeError, match="fused optimizer"):
+        initialized(PPO(replay=Segment(size=64), actor_optimizer=lambda p: torch.optim.Adam(p, lr=1e-4),
+                        stop_on_device=True)).update(collected_batch(initialized(PPO())), 128)
+
+
+def test_ppo_stop_on_device_gives_the_same_log():
+    argv = ["--environment", PENDULUM, "--seed", "1", "--trainer",
+            "tonic_trl.Trainer(steps=2000, epoch_steps=1000, save_steps=2000, test_episodes=1, show_progress=False)"]
+    logs = []
+    for option in ("False", "True"):
+        agent = f"tonic_trl.agents.PPO(replay=tonic_trl.replays.Segment(size=1000), stop_on_device={option})"
+        assert main(["--agent", agent, "--name", option, *argv]) == 0
+        logs.append(read_log(os.path.join("Pendulum-v1", option, "1")))
+    assert float(logs[0][0]["actor/iterations"]) < 80  # the first segment stops early
+    assert without_time(logs[1]) == without_time(logs[0])
 
 
 def trpo_problem(action_size=2, kl_reduction="mean", seed=0):
@@ -338,7 +389,7 @@ def trpo_problem(action_size=2, kl_reduction="mean", seed=0):
         batch.update({"loc": loc, "scale": scale, "action_log_prob": log_prob})
         agent.replay.compute_returns(agent.model.critic.module(batch.get("observation")),
                                      agent.model.critic.module(batch.get(("next", "observation"))))
-    loss = losses.TRPOLoss(agent.model.actor, kl_reduction=kl_reduction)
+    loss = losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction=kl_reduction)
     return agent, loss, agent.replay.get_full(*loss.in_keys)
 
 
@@ -348,12 +399,12 @@ def test_trpo_step_respects_the_trust_region(kl_reduction):
     optimizer = losses.ConjugateGradient(agent.model.actor.parameters())
     start = torch.cat([p.detach().reshape(-1).clone() for p in agent.model.actor.parameters()])
     with torch.no_grad():
-        start_loss = loss(batch).get("loss_objective")
+        start_loss = loss.actor_loss(batch)["loss_objective"]
         assert loss.kl(batch) < 1e-6  # the stored loc/scale are the current policy's
     result = optimizer.step(loss, batch)
     after = torch.cat([p.detach().reshape(-1) for p in agent.model.actor.parameters()])
     with torch.no_grad():
-        kl, new_loss = loss.kl(batch), loss(batch).get("loss_objective")
+        kl, new_loss = loss.kl(batch), loss.actor_loss(batch)["loss_objective"]
     steps = int(result.get("backtrack_steps"))
     assert 1 <= steps <= 11
     if steps <= 10:  # a candidate was accepted
@@ -366,7 +417,7 @@ def test_trpo_step_respects_the_trust_region(kl_reduction):
 
 def test_trpo_kl_sum_is_action_dims_times_mean():
     agent, loss, batch = trpo_problem(action_size=2)
-    summed = losses.TRPOLoss(agent.model.actor, kl_reduction="sum")
+    summed = losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction="sum")
     with torch.no_grad():
         for parameter in agent.model.actor.parameters():
             parameter.add_(0.05 * torch.randn_like(parameter))
@@ -377,7 +428,7 @@ def test_trpo_kl_sum_is_action_dims_times_mean():
     assert torch.allclose(mean, by_hand.mean()) and torch.allclose(total, by_hand.sum(-1).mean())
     assert torch.allclose(total, 2 * mean)
     with pytest.raises(ValueError, match="kl_reduction"):
-        losses.TRPOLoss(agent.model.actor, kl_reduction="max")
+        losses.TRPOLoss(agent.model.actor, agent.model.critic, kl_reduction="max")
 
 
 def test_trpo_restores_the_parameters_when_no_candidate_is_accepted():
@@ -386,7 +437,7 @@ def test_trpo_restores_the_parameters_when_no_candidate_is_accepted():
             return super().kl(tensordict) + 1.0
 
     agent, _, batch = trpo_problem()
-    loss = NeverInside(agent.model.actor)
+    loss = NeverInside(agent.model.actor, agent.model.critic)
     start = [p.detach().clone() for p in agent.model.actor.parameters()]
     result = losses.ConjugateGradient(agent.model.actor.parameters()).step(loss, batch)
     assert int(result.get("backtrack_steps")) == 11
