@@ -170,7 +170,7 @@ def test_sac_agent_defaults_and_policies():
     assert SAC(lr=1e-3).actor_optimizer_fn([nn.Parameter(torch.zeros(1))]).param_groups[0]["lr"] == 1e-3
     assert agent.loss.actor_network is agent.model.actor and agent.loss.qvalue_network[0] is agent.model.critic
     assert isinstance(agent.model.actor, ProbabilisticActor)
-    assert isinstance(agent.loss.actor_network.network.head.loc_activation, nn.Identity)
+    assert agent.loss.actor_network.network.head.loc_activation is None  # the pre-tanh loc is unbounded
     observations = TensorDict(observation=torch.randn(7, OBSERVATION) * 3, batch_size=[7])
     loc, scale = agent.loss.actor_network.network(observations["observation"])
     with set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -1,6 +1,8 @@
 """DDPG (Lillicrap et al., 2015, https://arxiv.org/abs/1509.02971), as in Tonic: the base of
 the off-policy agents (TD3, D4PG, TD4, SAC, MPO)."""
 
+import functools
+
 import torch
 from torch import nn
 from torchrl.modules import ValueOperator
@@ -111,7 +113,7 @@ class DDPG(Agent):
                 self.loss.update_targets()
             for group, values in infos.items():
                 for key, value in values.items():
-                    metrics.setdefault(f"{group}/{'loss' if key == f'loss_{_MAIN[group]}' else key}", []).append(value)
+                    metrics.setdefault(_metric_name(group, key), []).append(value)
         return metrics
 
     def _critic_step(self, batch):
@@ -129,3 +131,8 @@ class DDPG(Agent):
 
 
 _MAIN = {"critic": "qvalue", "actor": "actor"}  # the loss_* entry logged as each group's "loss"
+
+
+@functools.lru_cache(maxsize=None)
+def _metric_name(group, key):
+    return f"{group}/{'loss' if key == f'loss_{_MAIN[group]}' else key}"

@@ -10,7 +10,7 @@ from tonic_trl.agents import ddpg
 def default_model(observation_size, action_size):
     normalizer = normalizers.mean_std(observation_size)
     torso = models.MLP(models.flat_size(observation_size), (256, 256), nn.ReLU)
-    head = models.GaussianPolicyHead(256, action_size, loc_activation=nn.Identity())
+    head = models.GaussianPolicyHead(256, action_size, loc_activation=None)
     network = models.Network(models.ObservationEncoder(normalizer), torso, head)
     return models.ActorCritic(models.GaussianActor(network, models.TanhNormal),  # the pre-tanh loc is unbounded
                               ddpg.critics(observation_size, action_size, normalizer, 2), normalizer)

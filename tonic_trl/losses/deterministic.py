@@ -104,4 +104,4 @@ def _means(values):
     values = values.detach().mean(-1)
     if values.shape[0] == 1:
         return {"q": values[0]}
-    return {f"q{index + 1}": value for index, value in enumerate(values)}
+    return {f"q{index + 1}": value for index, value in enumerate(values.unbind(0))}  # (one op, not a select each)

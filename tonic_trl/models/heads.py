@@ -42,7 +42,8 @@ class DeterministicPolicyHead(nn.Module):
 
 
 class GaussianPolicyHead(nn.Module):
-    """loc = loc_activation(Linear), scale = softplus(Linear) clamped to [1e-4, 1] (MPO, SAC)."""
+    """loc = loc_activation(Linear) (None: the Linear itself), scale = softplus(Linear) clamped
+    to [1e-4, 1] (MPO, SAC)."""
 
     def __init__(self, in_size, action_size, loc_activation=torch.tanh, min_scale=1e-4, max_scale=1.0):
         super().__init__()
@@ -50,7 +51,9 @@ class GaussianPolicyHead(nn.Module):
         self.loc_activation, self.min_scale, self.max_scale = loc_activation, min_scale, max_scale
 
     def forward(self, features):
-        loc = self.loc_activation(self.loc_layer(features))
+        loc = self.loc_layer(features)
+        if self.loc_activation is not None:
+            loc = self.loc_activation(loc)
         scale = functional.softplus(self.scale_layer(features)).clamp(self.min_scale, self.max_scale)
         return loc, scale
 
