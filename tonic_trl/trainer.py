@@ -6,10 +6,10 @@ import time
 import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, devices, seeding
+from tonic_trl.collectors import LeanCollector
 from tonic_trl.logger import Logger
 
 
@@ -124,7 +124,7 @@ class Trainer:
         cpu = torch.device("cpu")
         placement = {} if self.device == cpu else dict(
             policy_device=self.device, env_device=cpu, storing_device=cpu, trust_policy=True)
-        collector = Collector(
+        collector = LeanCollector(
             self.environment, policy, frames_per_batch=self.agent.steps_between_updates * self.workers,
             total_frames=-1, exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
             auto_register_policy_transforms=False, **placement)

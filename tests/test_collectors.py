@@ -1,0 +1,90 @@
+"""LeanCollector gives the batches of TorchRL's Collector, and falls back to it off its path."""
+
+import gc
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType
+
+import tonic_trl
+from tonic_trl.collectors import LeanCollector
+from tonic_trl.envs import Gym, distribute
+
+
+def _batches(collector_class, agent_class, environment, count, frames, **options):
+    torch.manual_seed(0)  # TorchRL's random frames draw from the global generator
+    env = environment()
+    env.set_seed(3)
+    agent = agent_class()
+    agent.initialize(env.observation_spec, env.action_spec, seed=5)
+    collector = collector_class(env, agent.policy, frames_per_batch=frames * env.batch_size.numel(),
+                                total_frames=-1, exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
+                                auto_register_policy_transforms=False, **options)
+    try:
+        iterator = iter(collector)
+        return [next(iterator) for _ in range(count)], collector
+    finally:
+        collector.shutdown()
+        env.close()
+
+
+def _assert_equal_batches(expected, got):
+    assert len(expected) == len(got)
+    for a, b in zip(expected, got):
+        assert a.batch_size == b.batch_size and a.names == b.names
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in a.keys(True, True):
+            assert a.get(key).dtype == b.get(key).dtype, key
+            assert torch.equal(a.get(key), b.get(key)), key
+            assert not b.get(key).is_inference(), key  # usable by the update's autograd
+
+
+@pytest.mark.parametrize("environment", [
+    lambda: Gym("Pendulum-v1", max_episode_steps=70),  # episodes end inside the batches
+    lambda: distribute(lambda: Gym("Pendulum-v1", max_episode_steps=50), sequential=3),
+], ids=["one worker", "three workers"])
+def test_lean_batches_equal_torchrl_collector(environment):
+    ppo = lambda: tonic_trl.agents.PPO()  # noqa: E731  (a Gaussian SamplingActor, its own generator)
+    expected, stock = _batches(Collector, ppo, environment, 3, 60)
+    got, lean = _batches(LeanCollector, ppo, environment, 3, 60)
+    assert lean._lean() and type(stock) is Collector
+    assert all(batch["next", "done"].any() for batch in got[1:])
+    _assert_equal_batches(expected, got)
+
+
+def test_lean_batches_equal_with_an_exploration_module():
+    td3 = lambda: tonic_trl.agents.TD3(  # noqa: E731  (uniform warm-up steps, then noisy actions)
+        exploration=tonic_trl.explorations.NormalActionNoise(start_steps=40))
+    environment = lambda: Gym("Pendulum-v1", max_episode_steps=30)  # noqa: E731
+    expected, _ = _batches(Collector, td3, environment, 4, 25)
+    got, _ = _batches(LeanCollector, td3, environment, 4, 25)
+    _assert_equal_batches(expected, got)
+
+
+def test_other_configurations_run_torchrl_rollout():
+    environment = lambda: Gym("Pendulum-v1", max_episode_steps=30)  # noqa: E731
+    ppo = lambda: tonic_trl.agents.PPO()  # noqa: E731
+    expected, _ = _batches(Collector, ppo, environment, 2, 20, init_random_frames=25)
+    got, lean = _batches(LeanCollector, ppo, environment, 2, 20, init_random_frames=25)
+    assert not lean._lean()
+    _assert_equal_batches(expected, got)
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_garbage_collector_state_restored(enabled, monkeypatch):
+    states = []
+    original = torch.stack
+
+    def stack(*args, **kwargs):  # the stack runs after the steps: the state must be back by then
+        states.append(gc.isenabled())
+        return original(*args, **kwargs)
+
+    (gc.enable if enabled else gc.disable)()
+    try:
+        monkeypatch.setattr(torch, "stack", stack)
+        _batches(LeanCollector, tonic_trl.agents.PPO, lambda: Gym("Pendulum-v1"), 1, 10)
+        assert gc.isenabled() == enabled
+        assert states and all(state == enabled for state in states)
+    finally:
+        gc.enable()
