@@ -1,18 +1,26 @@
 """Env steps per second on HalfCheetah-v5 with random actions, as ratios to raw gymnasium.
 
-    python benchmark/env_speed.py [--steps 5000] [--rounds 5]
+    python benchmark/env_speed.py [--steps 5000] [--rounds 5] [--grad-mode inference]
 
 Systems run interleaved (A B C D A B C D ...) in one process, and each ratio is
-the median over rounds, so that machine noise hits every system alike.
+the median over rounds, so that machine noise hits every system alike. The TorchRL-side
+loops run under `--grad-mode`: "grad" (the default, as the earlier tables in
+benchmark/results/env_speed.md), "no_grad", as TorchRL's Collector steps its env, or
+"inference", as tonic_trl's trainer (`collectors.LeanCollector`) does.
 """
 
 import argparse
+import contextlib
 import statistics
 import time
 
 import gymnasium
 import numpy as np
 import torch
+
+
+GRAD_MODES = {"grad": contextlib.nullcontext, "no_grad": torch.no_grad, "inference": torch.inference_mode}
+GRAD_MODE = ["grad"]
 
 
 def raw_gymnasium(steps, actions):
@@ -33,9 +41,10 @@ def torchrl_loop(env, steps, actions):
     actions = list(torch.from_numpy(actions).reshape(-1, *env.action_spec.shape).unbind(0))
     tensordict = env.reset()
     start = time.perf_counter()
-    for index in range(steps // workers):
-        tensordict.set("action", actions[index])
-        _, tensordict = env.step_and_maybe_reset(tensordict)
+    with GRAD_MODES[GRAD_MODE[0]]():
+        for index in range(steps // workers):
+            tensordict.set("action", actions[index])
+            _, tensordict = env.step_and_maybe_reset(tensordict)
     return steps // workers * workers / (time.perf_counter() - start)
 
 
@@ -70,7 +79,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--grad-mode", choices=list(GRAD_MODES), default="grad")
     arguments = parser.parse_args()
+    GRAD_MODE[0] = arguments.grad_mode
     torch.set_num_threads(1)
     actions = np.random.default_rng(0).uniform(-1, 1, (arguments.steps, 6)).astype(np.float32)
     builders = {

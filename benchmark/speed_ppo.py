@@ -2,7 +2,7 @@
 included) for tonic_trl's PPO, Stable-Baselines3's PPO on the same workload, and a
 hand-written pure-torch PPO loop.
 
-    nice -n 10 python benchmark/speed_ppo.py [--segments 3] [--rounds 3] [--output FILE]
+    nice -n 10 python benchmark/speed_ppo.py [--segments 3] [--rounds 3] [--output FILE] [--other PATH]
 
 Systems (all on one thread, torch.set_num_threads(1)):
 - tonic_trl: `tonic_trl.agents.PPO()` (Tonic's defaults: 80 full-batch iterations, the
@@ -16,8 +16,13 @@ Systems (all on one thread, torch.set_num_threads(1)):
 - pure_torch: a hand-written loop with tonic_trl's workload (same networks, MeanStd
   normalization, partial-episode bootstrapping, two Adams, the KL stop) on raw gymnasium.
 
-Each measurement runs in a fresh process; the systems are interleaved (A B C D A B C D
-...) and the table shows medians over rounds, so machine noise hits all of them alike.
+- tonic_trl-80-other (with `--other PATH`): tonic_trl-80 run from another checkout (e.g. the
+  code before a change), for paired before/after ratios.
+
+Each measurement runs in a fresh process; the systems are interleaved (A B C D D C B A
+...) and the table shows medians over rounds, so machine noise hits all of them alike. Wall
+clock and the process's CPU time are both reported (the CPU time is less sensitive to other
+jobs on a shared host), with the per-round ratios of each pair.
 """
 
 import argparse
@@ -32,6 +37,7 @@ import time
 
 SEGMENT = 4096
 SYSTEMS = ("tonic_trl", "tonic_trl-80", "sb3", "pure_torch")
+OTHER = "tonic_trl-80-other"  # tonic_trl-80 run from the checkout given with --other
 
 
 def steady(result):
@@ -56,18 +62,24 @@ def measure_tonic_trl(segments, seed, kl_threshold=0.015, device="cpu", compile=
     trainer = tonic_trl.Trainer(steps=segments * SEGMENT, epoch_steps=10 ** 9, save_steps=10 ** 9,
                                 test_episodes=0, show_progress=False)
     marks, iterations = [], []
-    trainer.register_hook("after_collect", lambda trainer, batch: marks.append(("collect", time.perf_counter())))
+    cpu_marks = []  # the process's CPU time at the same marks (robust to other jobs on a shared host)
+    trainer.register_hook("after_collect", lambda trainer, batch: (
+        marks.append(("collect", time.perf_counter())), cpu_marks.append(time.process_time()))[0])
     trainer.register_hook("after_update", lambda trainer, metrics: (
-        marks.append(("update", time.perf_counter())), iterations.append(int(metrics["actor/iterations"])))[0])
+        marks.append(("update", time.perf_counter())), cpu_marks.append(time.process_time()),
+        iterations.append(int(metrics["actor/iterations"])))[0])
     with tempfile.TemporaryDirectory() as path:
         trainer.initialize(agent, env, None, None, path=path)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         trainer.run()
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     env.close()
     times = [start] + [mark for _, mark in marks]
     collect = sum(times[i + 1] - times[i] for i in range(0, len(times) - 1, 2))
+    cpu_times = [cpu_start] + cpu_marks
+    collect_cpu = sum(cpu_times[i + 1] - cpu_times[i] for i in range(0, len(cpu_times) - 1, 2))
     return dict(steps=trainer.steps, seconds=seconds, collect=collect, update=seconds - collect,
+                cpu=cpu, collect_cpu=collect_cpu,
                 actor_iterations=iterations, torch=torch.__version__, starts=times[::2])
 
 
@@ -81,13 +93,15 @@ def measure_sb3(segments, seed, device="cpu"):
         def __init__(self):
             super().__init__()
             self.collect, self.started, self.starts = 0.0, None, []
+            self.collect_cpu, self.started_cpu = 0.0, None
 
         def _on_rollout_start(self):
-            self.started = time.perf_counter()
+            self.started, self.started_cpu = time.perf_counter(), time.process_time()
             self.starts.append(self.started)
 
         def _on_rollout_end(self):
             self.collect += time.perf_counter() - self.started
+            self.collect_cpu += time.process_time() - self.started_cpu
 
         def _on_step(self):
             return True
@@ -97,10 +111,11 @@ def measure_sb3(segments, seed, device="cpu"):
                 max_grad_norm=1e9, target_kl=None, device=device, seed=seed, verbose=0,
                 policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh))
     clock = Clock()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=segments * SEGMENT, callback=clock)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return dict(steps=model.num_timesteps, seconds=seconds, collect=clock.collect, update=seconds - clock.collect,
+                cpu=cpu, collect_cpu=clock.collect_cpu,
                 actor_iterations=[80] * segments, starts=clock.starts[:segments] + [start + seconds])
 
 
@@ -148,8 +163,9 @@ def _pure_torch(segments, seed, device):
     observation, _ = env.reset(seed=seed)
     iterations, starts = [], []
     start, collect = time.perf_counter(), 0.0
+    cpu_start, collect_cpu = time.process_time(), 0.0
     for _ in range(segments):
-        collect_start = time.perf_counter()
+        collect_start, collect_cpu_start = time.perf_counter(), time.process_time()
         starts.append(collect_start)
         for t in range(SEGMENT):
             with torch.no_grad():
@@ -163,6 +179,7 @@ def _pure_torch(segments, seed, device):
             buffers["next_observations"][t] = next_observation
             observation = env.reset()[0] if resets[t] else next_observation
         collect += time.perf_counter() - collect_start
+        collect_cpu += time.process_time() - collect_cpu_start
 
         observations = torch.from_numpy(buffers["observations"]).to(device)
         actions, old_log_probs = torch.from_numpy(buffers["actions"]).to(device), torch.from_numpy(log_probs).to(device)
@@ -202,8 +219,9 @@ def _pure_torch(segments, seed, device):
         mean = torch.as_tensor(total / count, dtype=torch.float32)
         std = torch.as_tensor(np.maximum(np.sqrt(np.maximum(total_square / count - (total / count) ** 2, 0)),
                                          1e-2), dtype=torch.float32)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return dict(steps=segments * SEGMENT, seconds=seconds, collect=collect, update=seconds - collect,
+                cpu=cpu, collect_cpu=collect_cpu,
                 actor_iterations=iterations, starts=starts + [start + seconds])
 
 
@@ -235,7 +253,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--segments", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=SYSTEMS)
+    parser.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=SYSTEMS + (OTHER,))
+    parser.add_argument("--other", help=f"a tonic_trl checkout run as the system {OTHER} (tonic_trl-80's "
+                                        "workload with that code), for paired before/after ratios")
     parser.add_argument("--output", help="also write the markdown table here")
     parser.add_argument("--one", choices=SYSTEMS, help=argparse.SUPPRESS)  # a single measurement
     parser.add_argument("--seed", type=int, default=0)
@@ -243,37 +263,57 @@ def main():
     if args.one:
         print(json.dumps(measure(args.one, args.segments, args.seed)))
         return
+    if args.other and OTHER not in args.systems:
+        args.systems.append(OTHER)
+    if OTHER in args.systems and not args.other:
+        parser.error(f"{OTHER} needs --other PATH")
 
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     results = {system: [] for system in args.systems}
     for round_index in range(args.rounds):
-        for system in args.systems:
-            output = subprocess.run([sys.executable, __file__, "--one", system, "--segments", str(args.segments),
-                                     "--seed", str(round_index)], env=environment, check=True,
+        # The order alternates between rounds, so that no system always runs after the same one.
+        for system in args.systems if round_index % 2 == 0 else args.systems[::-1]:
+            one, env = system, environment
+            if system == OTHER:
+                one, env = "tonic_trl-80", dict(environment, PYTHONPATH=os.path.abspath(args.other))
+            output = subprocess.run([sys.executable, __file__, "--one", one, "--segments", str(args.segments),
+                                     "--seed", str(round_index)], env=env, check=True,
                                     capture_output=True, text=True).stdout
             result = json.loads(output.strip().splitlines()[-1])
             results[system].append(result)
-            print(f"round {round_index} {system}: {result['steps'] / result['seconds']:.0f} steps/s "
-                  f"(collect {result['collect']:.2f} s, update {result['update']:.2f} s, "
+            print(f"round {round_index} {system}: {result['steps'] / result['seconds']:.0f} steps/s, "
+                  f"{result['steps'] / result['cpu']:.0f} per CPU s (collect {result['collect']:.2f} s, "
+                  f"CPU {result['collect_cpu']:.2f} s; update {result['update']:.2f} s; "
                   f"actor iterations {result['actor_iterations']})", flush=True)
 
     def median(system, key):
         return statistics.median(result[key] for result in results[system])
 
     rates = {system: statistics.median(r["steps"] / r["seconds"] for r in results[system]) for system in results}
-    reference = "sb3" if "sb3" in rates else args.systems[0]
-    lines = ["| system | env steps/s | vs sb3 | vs pure_torch | collect s | update s | actor iterations per update |",
-             "|---|---|---|---|---|---|---|"]
+    cpu_rates = {system: statistics.median(r["steps"] / r["cpu"] for r in results[system]) for system in results}
+    references = [system for system in ("sb3", "pure_torch", OTHER) if system in rates]
+    lines = ["| system | env steps/s | " + " | ".join(f"vs {other}" for other in references)
+             + " | steps per CPU s | " + " | ".join(f"vs {other}" for other in references)
+             + " | collect s | collect CPU s | update s | actor iterations per update |",
+             "|---" * (7 + 2 * len(references)) + "|"]
     for system in args.systems:
         iterations = [i for r in results[system] for i in r["actor_iterations"]]
-        versus = {other: f"{rates[system] / rates[other]:.2f}" if other in rates else "-"
-                  for other in ("sb3", "pure_torch")}
-        lines.append(f"| {system} | {rates[system]:.0f} | {versus['sb3']} | {versus['pure_torch']} | "
-                     f"{median(system, 'collect'):.2f} | {median(system, 'update'):.2f} | "
-                     f"{statistics.mean(iterations):.1f} |")
+        versus = " | ".join(f"{rates[system] / rates[other]:.2f}" for other in references)
+        cpu_versus = " | ".join(f"{cpu_rates[system] / cpu_rates[other]:.2f}" for other in references)
+        lines.append(f"| {system} | {rates[system]:.0f} | {versus} | {cpu_rates[system]:.0f} | {cpu_versus} | "
+                     f"{median(system, 'collect'):.2f} | {median(system, 'collect_cpu'):.2f} | "
+                     f"{median(system, 'update'):.2f} | {statistics.mean(iterations):.1f} |")
+    # Per-round ratios of the same round's measurements (a pair is what the host's load hits alike).
+    lines += ["", "Per-round ratios (wall-clock end to end; CPU end to end; collection CPU):", ""]
+    for system in (system for system in args.systems if system not in references):
+        for other in references:
+            pairs = list(zip(results[system], results[other]))
+            rounds = ", ".join(f"{o['seconds'] / s['seconds']:.2f} / {o['cpu'] / s['cpu']:.2f} / "
+                               f"{o['collect_cpu'] / s['collect_cpu']:.2f}" for s, o in pairs)
+            lines.append(f"- {system} vs {other}: {rounds}")
     text = "\n".join([f"Machine: {machine()}.",
                       f"{args.segments} segments of {SEGMENT} steps per measurement, {args.rounds} interleaved rounds "
-                      f"(medians), reference {reference}.", ""] + lines)
+                      f"(medians)" + (f", {OTHER} from {args.other}" if args.other else "") + ".", ""] + lines)
     print(text)
     if args.output:
         with open(args.output, "w") as file:
