@@ -1,12 +1,13 @@
 """Env steps per second on HalfCheetah-v5 with random actions, as ratios to raw gymnasium.
 
-    python benchmark/env_speed.py [--steps 5000] [--rounds 5] [--grad-mode inference]
+    python benchmark/env_speed.py [--steps 5000] [--rounds 5] [--grad-mode inference] [--clock cpu]
 
 Systems run interleaved (A B C D A B C D ...) in one process, and each ratio is
 the median over rounds, so that machine noise hits every system alike. The TorchRL-side
 loops run under `--grad-mode`: "grad" (the default, as the earlier tables in
 benchmark/results/env_speed.md), "no_grad", as TorchRL's Collector steps its env, or
-"inference", as tonic_trl's trainer (`collectors.LeanCollector`) does.
+"inference", as tonic_trl's trainer (`collectors.LeanCollector`) does. `--clock cpu` times
+the process's CPU time instead of the wall clock (steadier on a shared host).
 """
 
 import argparse
@@ -21,17 +22,19 @@ import torch
 
 GRAD_MODES = {"grad": contextlib.nullcontext, "no_grad": torch.no_grad, "inference": torch.inference_mode}
 GRAD_MODE = ["grad"]
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+CLOCK = [time.perf_counter]
 
 
 def raw_gymnasium(steps, actions):
     env = gymnasium.make("HalfCheetah-v5")
     env.reset(seed=0)
-    start = time.perf_counter()
+    start = CLOCK[0]()
     for index in range(steps):
         _, _, terminated, truncated, _ = env.step(actions[index])
         if terminated or truncated:
             env.reset()
-    return steps / (time.perf_counter() - start)
+    return steps / (CLOCK[0]() - start)
 
 
 def torchrl_loop(env, steps, actions):
@@ -40,12 +43,12 @@ def torchrl_loop(env, steps, actions):
     # Split beforehand, as the raw loop indexes a numpy array: the harness should cost nothing.
     actions = list(torch.from_numpy(actions).reshape(-1, *env.action_spec.shape).unbind(0))
     tensordict = env.reset()
-    start = time.perf_counter()
+    start = CLOCK[0]()
     with GRAD_MODES[GRAD_MODE[0]]():
         for index in range(steps // workers):
             tensordict.set("action", actions[index])
             _, tensordict = env.step_and_maybe_reset(tensordict)
-    return steps // workers * workers / (time.perf_counter() - start)
+    return steps // workers * workers / (CLOCK[0]() - start)
 
 
 def tonic_trl_env():
@@ -80,8 +83,9 @@ def main():
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--grad-mode", choices=list(GRAD_MODES), default="grad")
+    parser.add_argument("--clock", choices=list(CLOCKS), default="wall")
     arguments = parser.parse_args()
-    GRAD_MODE[0] = arguments.grad_mode
+    GRAD_MODE[0], CLOCK[0] = arguments.grad_mode, CLOCKS[arguments.clock]
     torch.set_num_threads(1)
     actions = np.random.default_rng(0).uniform(-1, 1, (arguments.steps, 6)).astype(np.float32)
     builders = {
@@ -97,7 +101,8 @@ def main():
         for name, env in envs.items():
             rates[name].append(torchrl_loop(env, arguments.steps, actions))
     baseline = rates["raw gymnasium"]
-    print("| system | steps/s (median) | ratio to raw gymnasium (median of per-round ratios) | per-round ratios |")
+    per = " per CPU s" if arguments.clock == "cpu" else ""
+    print(f"| system | steps{per} (median) | ratio to raw gymnasium (median of per-round ratios) | per-round ratios |")
     print("|---|---|---|---|")
     for name, values in rates.items():
         ratios = [value / base for value, base in zip(values, baseline)]

@@ -137,7 +137,7 @@ class TonicEnv(EnvBase):
         return self._root(self.workers.reset(mask))
 
     def _step(self, tensordict):
-        actions = tensordict.get("action")
+        actions = get_entry(tensordict, "action")
         try:
             actions = actions.numpy()
         except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator

@@ -17,6 +17,10 @@ import numpy as np
 from tonic_trl.seeding import plain
 
 
+# The flags [terminated, truncated, done] of one env, each [1, 1], for each (terminated, truncated).
+_FLAGS = np.array([[[[[t]], [[u]], [[t or u]]] for u in (False, True)] for t in (False, True)], bool)
+
+
 class Workers:
     """Envs stepped one after the other in this process."""
 
@@ -82,7 +86,7 @@ class Workers:
     def _step_one(self, action):
         """`_step_all` for one env, without the per-worker lists (a few us less per step)."""
         observation, reward, terminated, truncated, _ = self.envs[0].step(action)
-        flags = np.array([[[terminated]], [[truncated]], [[terminated or truncated]]], bool)
+        flags = _FLAGS[int(bool(terminated)), int(bool(truncated))].copy()  # a copy: arrays handed out stay unwritten
         observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
         return observations, np.array([[reward]], np.float32), flags[0], flags[1], flags[2]
 

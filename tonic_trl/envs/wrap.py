@@ -16,7 +16,7 @@ import sys
 
 import torch
 from torchrl.data import Categorical, Composite, OneHot
-from torchrl.envs import CatTensors, Compose, DoubleToFloat, TransformedEnv
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv
 
 from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_entry, set_next
 from tonic_trl.envs.observations import layout
@@ -62,7 +62,8 @@ class TonicTransformedEnv(TransformedEnv):
         return getattr(base, "name", None) or getattr(base, "env_name", None) or type(base).__name__
 
     def _lean(self):
-        """(base env, transform, batch size, root keys) over a TonicEnv, else None; read once
+        """(base env, the transforms' step calls to make, batch size, root keys, keys the inverse
+        calls write, the inverse calls to make) over a TonicEnv, else None; read once
         (TransformedEnv's `transform`, `base_env` and `batch_size` are properties that cost
         several us each)."""
         lean = self.__dict__.get("_lean_parts", False)
@@ -73,8 +74,14 @@ class TonicTransformedEnv(TransformedEnv):
                 transform = self.transform
                 transforms = tuple(transform) if isinstance(transform, Compose) else (transform,)
                 written = tuple({key for t in transforms for key in t.in_keys_inv})
+                # The inverse calls in TorchRL's (reverse) order and the step calls, without
+                # those that do nothing (Transform's _inv_call without in_keys_inv, e.g.
+                # Timeouts'; ActionRescale's _step).
+                inverse = tuple(t for t in reversed(transforms)
+                                if t.in_keys_inv or type(t)._inv_call is not Transform._inv_call)
+                outward = tuple(t for t in transforms if type(t)._step is not ActionRescale._step)
                 if all(isinstance(key, str) for key in written):
-                    lean = (self.base_env, transforms, self.batch_size, keys, written)
+                    lean = (self.base_env, outward, self.batch_size, keys, written, inverse)
             self.__dict__["_lean_parts"] = lean
         return lean
 
@@ -87,11 +94,11 @@ class TonicTransformedEnv(TransformedEnv):
         step, Compose's step calls), on the transforms read once. Instead of TransformedEnv's
         shallow copy of the root, the entries that the inverse calls write (their
         `in_keys_inv`) are put back afterwards."""
-        base, transforms, _, _, written = lean
+        base, transforms, _, _, written, inverse = lean
         root = entries(tensordict)
         saved = [(key, root.get(key)) for key in written]
         inputs = tensordict
-        for transform in reversed(transforms):
+        for transform in inverse:
             inputs = transform._inv_call(inputs)
         try:
             next_tensordict = base._step(inputs)
