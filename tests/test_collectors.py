@@ -65,8 +65,8 @@ def test_lean_batches_equal_with_an_exploration_module():
 def test_other_configurations_run_torchrl_rollout():
     environment = lambda: Gym("Pendulum-v1", max_episode_steps=30)  # noqa: E731
     ppo = lambda: tonic_trl.agents.PPO()  # noqa: E731
-    expected, _ = _batches(Collector, ppo, environment, 2, 20, init_random_frames=25)
-    got, lean = _batches(LeanCollector, ppo, environment, 2, 20, init_random_frames=25)
+    expected, _ = _batches(Collector, ppo, environment, 2, 20, init_random_frames=40)
+    got, lean = _batches(LeanCollector, ppo, environment, 2, 20, init_random_frames=40)
     assert not lean._lean()
     _assert_equal_batches(expected, got)
 
