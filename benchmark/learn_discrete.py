@@ -25,8 +25,11 @@ RUNS = [("CartPole-v1", "PPO", 100000, 10000, 475), ("CartPole-v1", "SB3-PPO", 1
         ("CartPole-v1", "DQN", 100000, 10000, 475), ("CartPole-v1", "SB3-DQN", 100000, 10000, 475),
         ("Pendulum-v1", "DecQN", 30000, 5000, -250),
         # The expensive two (left to a quieter machine), and D4PG's runs next to DecQN's.
-        ("LunarLander-v3", "PPO", 1000000, 20000, 200), ("cartpole-swingup", "DecQN", 150000, 10000, 700),
-        ("cartpole-swingup", "D4PG", 150000, 10000, 700)]
+        ("LunarLander-v3", "PPO", 1000000, 20000, 200), ("LunarLander-v3", "PPO-gamma0.999", 1000000, 20000, 200),
+        ("cartpole-swingup", "DecQN", 150000, 10000, 700), ("cartpole-swingup", "D4PG", 150000, 10000, 700)]
+# Labelled variants: the sweep's "label=expression" (the RL Zoo's LunarLander discount and lambda).
+VARIANTS = {"PPO-gamma0.999": "tonic_trl.agents.PPO(replay=tonic_trl.replays.Segment(discount_factor=0.999, "
+                              "trace_decay=0.98))"}
 
 
 NOTES = [
@@ -45,12 +48,19 @@ NOTES = [
     "squared error): 3/3 seeds above -250 at the first test after the warm-up (15k), final mean -125.3.",
     "- The PPO logs were re-run with the final code (test scores identical to the sweep's first runs, "
     "which logged index actions' statistics before the trainer counted one store per env step).",
-    "- Not run here (too long for this shared host): PPO on LunarLander-v3 (1M steps) and DecQN on "
-    "cartpole-swingup (150k steps); their commands are below. Estimated from the runs above on this host: "
-    "PPO ~1-2 min per 100k CartPole steps, so ~15-25 min per LunarLander seed (Box2D steps cost more), "
-    "about 1 h for 3 seeds; DecQN ~6.5 ms per update on Pendulum, so ~15 min of updates plus ~3 min of "
-    "dm_control steps per cartpole-swingup seed, about 1 h for 3 seeds. D4PG's cartpole-swingup row is "
-    "the 3 seeds in benchmark/data (cut at 150k).",
+    "- PPO on LunarLander-v3 with Tonic's defaults (gamma 0.99, lambda 0.97) reaches 200 within 1M steps on "
+    "2 of 3 seeds (best 186.6, 201.1, 248.3) and ends at 172.0 on average: its episodes are long "
+    "(seed 0's training episodes last about 650 steps at 1M), the lander hovering, which gamma 0.99 "
+    "barely penalizes. With the RL Zoo's LunarLander discount and lambda (gamma 0.999, lambda 0.98: "
+    "`Segment(discount_factor=0.999, trace_decay=0.98)`, everything else Tonic's), the PPO-gamma0.999 "
+    "row, every seed reaches 200 (first at 164k, 553k and 287k steps) and the final mean is 230.2. The last epoch of these runs ends at 1,003,520 steps (whole 4,096-step "
+    "segments); the table counts epochs up to 1M only.",
+    "- DecQN on cartpole-swingup: 3/3 seeds above 700 from 30k-50k steps, final 808.5 on average, next to "
+    "D4PG's seeds with Tonic's defaults (one of which saturates, the failure benchmark/results/parity.md "
+    "explains).",
+    "- The LunarLander-v3 and cartpole-swingup DecQN runs ran at commit 4e2b879 (a frozen copy), with "
+    "the 2-core host shared by three engineers (load average 5-9); 4e2b879's 3,000-step logs equal "
+    "those of later commits (the identity checks in the commit messages).",
 ]
 
 
@@ -125,7 +135,8 @@ def report(output):
         if agent.startswith("SB3-"):
             lines.append(f"nice -n 10 python benchmark/learn_discrete.py sb3 {agent[4:]} --seeds 0 1 2")
         else:
-            lines.append(SWEEP.format(agent=agent, env=env, trainer=TRAINER.format(steps=steps, epoch=epoch)))
+            label = f'"{agent}={VARIANTS[agent]}"' if agent in VARIANTS else agent
+            lines.append(SWEEP.format(agent=label, env=env, trainer=TRAINER.format(steps=steps, epoch=epoch)))
     lines += ["python benchmark/learn_discrete.py report", "```", "", "## Curves"] + curves
     kept = ""  # the hand-written dictionary-observations section, after the generated ones
     if os.path.exists(output):
