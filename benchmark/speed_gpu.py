@@ -13,8 +13,9 @@ Workloads (the functions of speed_offpolicy.py and speed_ppo.py, given the devic
   env steps/s after the first segment ("steady": its compilation and warm-up left out) and
   over the whole run.
 Systems: tonic_trl (`agents.X(device=...)`, eager), tonic_trl-compiled (`compile=True`;
-`--compile reduce-overhead` adds CUDA graphs on CUDA), sb3 (`device=`), hand (the
-CleanRL-style loops of those scripts run with the device as the default device: networks,
+`--compile reduce-overhead` adds CUDA graphs on CUDA), for PPO only tonic_trl-stop-on-device
+(`PPO(stop_on_device=True)`: the actor's KL stop without a host read per iteration), sb3
+(`device=`), hand (the CleanRL-style loops of those scripts run with the device as the default device: networks,
 replay and indices on it, the observation crossing each step). The envs run on the CPU in
 every system. Each measurement is a fresh process; per round the eager systems of every
 algorithm run first, then the compiled ones (the slowest to start); the ratios come from
@@ -33,7 +34,8 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SYSTEMS = ("tonic_trl", "sb3", "hand", "tonic_trl-compiled")
+SYSTEMS = ("tonic_trl", "sb3", "hand", "tonic_trl-compiled", "tonic_trl-stop-on-device")
+PPO_ONLY = ("tonic_trl-stop-on-device",)  # PPO(stop_on_device=True): the KL stop without host reads
 LEANRL_SAC = 725.0  # env steps/s, LeanRL's compiled SAC with CUDA graphs on an H100
 
 
@@ -55,6 +57,8 @@ def child(algorithm, system, device, compile_mode, end, segments):
     from benchmark import speed_ppo as ppo
     if system == "tonic_trl":
         result = ppo.measure_tonic_trl(segments, 0, device=device)
+    elif system == "tonic_trl-stop-on-device":
+        result = ppo.measure_tonic_trl(segments, 0, device=device, stop_on_device=True)
     elif system == "tonic_trl-compiled":
         result = ppo.measure_tonic_trl(segments, 0, device=device, compile=compile_option)
     elif system == "sb3":
@@ -143,11 +147,14 @@ def main():
         print(json.dumps(child(*args.child, args.device, args.compile, args.end, args.segments)))
         return
     algorithms, systems = args.algorithms.split(","), args.systems.split(",")
-    results = {algorithm: {system: [] for system in systems} for algorithm in algorithms}
+    results = {algorithm: {system: [] for system in systems if algorithm == "ppo" or system not in PPO_ONLY}
+               for algorithm in algorithms}
     start = time.perf_counter()
     for round_ in range(args.rounds):
-        eager = [(algorithm, system) for algorithm in algorithms for system in systems if "compiled" not in system]
-        compiled = [(algorithm, system) for algorithm in algorithms for system in systems if "compiled" in system]
+        eager = [(algorithm, system) for algorithm in algorithms for system in results[algorithm]
+                 if "compiled" not in system]
+        compiled = [(algorithm, system) for algorithm in algorithms for system in results[algorithm]
+                    if "compiled" in system]
         for algorithm, system in eager + compiled:
             if args.budget is not None and time.perf_counter() - start > args.budget:
                 result = {"error": f"skipped (past the {args.budget:.0f} s budget)"}
