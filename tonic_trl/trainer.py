@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, devices, seeding
 from tonic_trl.collectors import LeanCollector
+from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
 
 
@@ -36,10 +37,8 @@ class _FiniteActions(TensorDictModuleBase):
 
 def _all_finite(tensor):
     """torch.isfinite(tensor).all(), in numpy for a CPU tensor (a third of the cost per step)."""
-    try:
-        return bool(np.isfinite(tensor.numpy()).all())
-    except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
-        return bool(torch.isfinite(tensor).all())
+    array = numpy_view(tensor)
+    return bool(np.isfinite(array).all()) if array is not None else bool(torch.isfinite(tensor).all())
 
 
 class Trainer:

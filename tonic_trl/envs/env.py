@@ -55,6 +55,15 @@ def set_entry(tensordict, key, value):
     return tensordict
 
 
+def numpy_view(tensor):
+    """The numpy view of a CPU tensor that needs no grad, else None (on an accelerator, or
+    requiring grad): the env path does its per-step arithmetic in numpy where it can."""
+    try:
+        return tensor.numpy()
+    except (RuntimeError, TypeError):
+        return None
+
+
 def set_next(tensordict, next_tensordict):
     """tensordict["next"] = next_tensordict (of the env's batch size by construction)."""
     return set_entry(tensordict, "next", next_tensordict)
@@ -138,11 +147,8 @@ class TonicEnv(EnvBase):
 
     def _step(self, tensordict):
         actions = get_entry(tensordict, "action")
-        try:
-            actions = actions.numpy()
-        except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
-            actions = actions.detach().cpu().numpy()
-        result = self.workers.step(actions)
+        array = numpy_view(actions)
+        result = self.workers.step(array if array is not None else actions.detach().cpu().numpy())
         if not np.isfinite(result[0]).all():
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
         arrays = result if self._batched else [array[0] for array in result]

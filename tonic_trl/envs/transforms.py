@@ -17,15 +17,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import StepCounter, Transform
 
-from tonic_trl.envs.env import get_entry, set_entry
-
-
-def _array(tensor):
-    """The numpy view of a CPU tensor that needs no grad, else None."""
-    try:
-        return tensor.numpy()
-    except (RuntimeError, TypeError):  # requires grad, or lives on an accelerator
-        return None
+from tonic_trl.envs.env import get_entry, numpy_view, set_entry
 
 
 class ActionRescale(Transform):
@@ -59,7 +51,7 @@ class ActionRescale(Transform):
 
     def _inv_apply_transform(self, action):
         scale, offset, unit, scale_array, offset_array = self._affine()
-        array = _array(action) if action.dtype == scale.dtype else None
+        array = numpy_view(action) if action.dtype == scale.dtype else None
         if array is not None:
             clipped = array.clip(-1.0, 1.0)
             return torch.from_numpy(clipped if unit else clipped * scale_array + offset_array)
@@ -110,7 +102,7 @@ class Timeouts(StepCounter):
 
     def _step(self, tensordict, next_tensordict):
         count = get_entry(tensordict, "step_count")
-        array = _array(count)
+        array = numpy_view(count)
         if array is not None:
             array = array + 1
             count = torch.from_numpy(array)
@@ -121,7 +113,7 @@ class Timeouts(StepCounter):
         if self.max_steps is None:
             return next_tensordict
         truncated = get_entry(next_tensordict, "truncated")
-        truncated_array = _array(truncated) if array is not None else None
+        truncated_array = numpy_view(truncated) if array is not None else None
         if truncated_array is not None:
             if not (array.max() >= self.max_steps or truncated_array.any()):
                 return next_tensordict  # the usual step: no flag to change
