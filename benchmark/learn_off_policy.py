@@ -11,7 +11,8 @@ at nice 10 and one torch thread, skipping runs whose log already reaches the las
   steps and uniform actions until 1,000 steps (instead of Tonic's 10,000 and 20,000).
   Target: a mean test score >= -250.
 - dm_control cartpole-swingup, 150k steps, Tonic's default schedule, D4PG (5 seeds, the
-  parity runs of issue 17) and TD4 (3 seeds). Target: >= 700.
+  parity runs of issue 17), D4PG with prioritized replay (D4PG-PER, seed 0) and TD4 (3
+  seeds). Target: >= 700.
 """
 
 import argparse
@@ -27,13 +28,19 @@ TASKS = {
                      epoch_steps=2000, seeds=dict.fromkeys(("DDPG", "TD3", "D4PG", "TD4"), (0, 1, 2)),
                      short=True, target=-250),
     "cartpole": dict(environment="tonic_trl.envs.ControlSuite('cartpole-swingup')", name="cartpole-swingup",
-                     steps=150000, epoch_steps=10000, seeds={"D4PG": (0, 1, 2, 3, 4), "TD4": (0, 1, 2)},
+                     steps=150000, epoch_steps=10000,
+                     seeds={"D4PG": (0, 1, 2, 3, 4), "D4PG-PER": (0,), "TD4": (0, 1, 2)},
                      short=False, target=700),
 }
 HEADER = "import torch; torch.set_num_threads(1)"
+# Labelled variants (issue 14): D4PG with prioritized replay, as in the D4PG paper.
+VARIANTS = {"D4PG-PER": "tonic_trl.agents.D4PG(replay=tonic_trl.replays.Buffer(return_steps=5, "
+                        "sampler=tonic_trl.replays.PrioritizedSampler(int(1e6), alpha=0.6, beta=0.4)))"}
 
 
 def agent_expression(agent, short):
+    if agent in VARIANTS:
+        return VARIANTS[agent]
     if not short:
         return f"tonic_trl.agents.{agent}()"
     extra = ", return_steps=5" if agent in ("D4PG", "TD4") else ""
