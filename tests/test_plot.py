@@ -274,7 +274,7 @@ def test_headless_without_display_does_not_block(logs, tmp_path):
     assert (tmp_path / "results.png").exists()
 
 
-def test_shipped_baseline_data_loads_with_three_seeds_per_reference_run():
+def test_shipped_baseline_data_loads_with_at_least_three_seeds_per_reference_run():
     runs = plot.load_baselines(["all"], str(plot.DEFAULT_BASELINES), "train/steps", "test/episode_score")
     seeds = {}
     for run in runs:
@@ -284,5 +284,5 @@ def test_shipped_baseline_data_loads_with_three_seeds_per_reference_run():
     expected = ([("InvertedPendulum-v5", agent) for agent in ("A2C", "PPO", "TRPO")]
                 + [("Pendulum-v1", agent) for agent in off_policy]
                 + [("cartpole-swingup", agent) for agent in ("D4PG", "TD4", "MPO")])
-    for key in expected:
-        assert len(seeds.get(key, ())) == 3, (key, seeds.get(key))
+    for key in expected:  # seeds 0-2 at least (the parity runs have 0-4)
+        assert {"0", "1", "2"} <= seeds.get(key, set()), (key, seeds.get(key))
