@@ -98,10 +98,8 @@ def frozen_copy(module):
 
 @contextlib.contextmanager
 def no_weight_gradients(module):
-    """Evaluates `module` with its parameters treated as constants (an actor loss through a critic).
-    `module` may also be a list of its parameters, listed once (module.parameters() walks the tree)."""
-    parameters = module.parameters() if isinstance(module, nn.Module) else module
-    parameters = [parameter for parameter in parameters if parameter.requires_grad]
+    """Evaluates `module` with its parameters treated as constants (an actor loss through a critic)."""
+    parameters = [parameter for parameter in module.parameters() if parameter.requires_grad]
     for parameter in parameters:
         parameter.requires_grad_(False)
     try:
@@ -163,9 +161,6 @@ class OffPolicyLoss(ActorCriticLoss):
                 if source.requires_grad:
                     self._online_parameters.append(source)
                     self._target_parameters.append(target)
-        self._critic_parameters = list(self.qvalue_network.parameters())  # for no_weight_gradients
-        # How critic_outputs calls each critic (read once: the module lookups cost more than the call).
-        self._critic_calls = {False: _calls(self.qvalue_network), True: _calls(self.target_qvalue_network)}
 
     @property
     def actor_network_params(self):
@@ -228,23 +223,9 @@ class OffPolicyLoss(ActorCriticLoss):
                     return evaluate(critic, inputs(critic, tensordict, **replaced), value_key)
             with no_weight_gradients(critic):
                 return evaluate(critic, inputs(critic, tensordict, **replaced), value_key)[None]
-        calls = self._critic_calls[target]
-        if calls[0] is not critics:  # the critics were replaced after the loss was built
-            calls = self._critic_calls[target] = _calls(critics)
-        outputs = []
-        for critic, module, keys, stacked in calls[1]:
-            if module is None:
-                output = evaluate(critic, inputs(critic, tensordict, **replaced), value_key)
-            else:  # a plain TensorDictModule: its forward is module(*in_keys)
-                output = module(*(replaced[key] if key in replaced else tensordict.get(key) for key in keys))
-            outputs.append(output if stacked else output[None])
+        outputs = [evaluate(critic, inputs(critic, tensordict, **replaced), value_key) for critic in critics]
+        outputs = [output if self._stacked(critic) else output[None] for critic, output in zip(critics, outputs)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
-
-
-def _calls(critics):
-    """(critics, [(critic, its module if plain else None, its in_keys, stacked)]): how each is called."""
-    return critics, [(critic, critic.module if _is_plain(critic) else None, tuple(critic.in_keys),
-                      OffPolicyLoss._stacked(critic)) for critic in critics]
 
 
 def _fresh_copies(network, number):

@@ -76,7 +76,7 @@ class SACLoss(OffPolicyLoss):
 
     def actor_loss(self, tensordict):
         actions, log_prob = self.sample(tensordict)
-        with no_weight_gradients(self._critic_parameters):  # as in Tonic: the critics are constants here
+        with no_weight_gradients(self.qvalue_network):  # as in Tonic: the critics are constants here
             values = self.values(self.critic_outputs(tensordict, actions)).min(0).values
         output = {"loss_actor": (self.alpha * log_prob - values).mean()}
         if self.learn_alpha:
