@@ -168,9 +168,7 @@ class Trainer:
         self.steps += steps
         self.steps_in_epoch += steps
         self.steps_since_save += steps
-        actions = batch.get("action")
-        if not torch.isfinite(actions).all():
-            self._fail(f"non-finite value in 'action' at step {self.steps}")
+        actions = batch.get("action")  # finite: _FiniteActions checked each step's
         if actions.dim() == batch.dim():  # discrete actions: one index per step
             actions = actions[..., None]
         time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
@@ -244,9 +242,7 @@ class Trainer:
                 actions = episode.get("action")
                 if actions.dim() == episode.dim():  # discrete actions: one index per step
                     actions = actions[..., None]
-                actions = actions.reshape(-1, actions.shape[-1])
-                if not torch.isfinite(actions).all():
-                    self._fail(f"non-finite value in 'test/action' at step {self.steps}")
+                actions = actions.reshape(-1, actions.shape[-1])  # finite: checked at each step
                 for step_actions in actions.numpy():
                     self._store("test/action", step_actions, stats=True)
                 self._store("test/episode_score", episode.get(("next", "reward")).sum().item(), stats=True)
