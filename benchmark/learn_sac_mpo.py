@@ -4,6 +4,7 @@
     nice -n 10 python benchmark/learn_sac_mpo.py run cartpole --root /tmp/sac_mpo_runs
     nice -n 10 python benchmark/learn_sac_mpo.py run cheetah --root /tmp/sac_mpo_runs
     nice -n 10 python benchmark/learn_sac_mpo.py run cheetah-sb3 --root /tmp/sac_mpo_runs
+    nice -n 10 python benchmark/learn_sac_mpo.py run cheetah-sb3-matched --seeds 0 1 2 3 4 --root /tmp/sac_mpo_runs
     python benchmark/learn_sac_mpo.py report --root /tmp/sac_mpo_runs --output benchmark/results/learning_sac_mpo.md
 
 Experiments (each run one thread, one at a time per `run` call; finished runs are skipped):
@@ -16,7 +17,8 @@ Experiments (each run one thread, one at a time per `run` call; finished runs ar
   steps. Target: >= 700.
 - cheetah: SAC with Tonic's defaults on HalfCheetah-v5, seed 0, 100k steps; cheetah-sb3:
   Stable-Baselines3 SAC with its defaults, the same budget and seed, tested the same way
-  (5 deterministic episodes every 10k steps on a separate env).
+  (5 deterministic episodes every 10k steps on a separate env). cheetah-sb3-matched: SB3 SAC
+  set as close to Tonic's SAC as SB3 allows (see `matched_sb3_sac`), seeds 0-4.
 """
 
 import argparse
@@ -65,11 +67,18 @@ def command(arguments, seed):
     return [sys.executable, "-m", "tonic_trl.train", *arguments, "--seed", str(seed)]
 
 
+SB3_EXPERIMENTS = ("cheetah-sb3", "cheetah-sb3-matched")
+
+
 def run(root, experiment, seeds=None):
     os.makedirs(root, exist_ok=True)
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     if experiment == "cheetah-sb3":
         return run_sb3(root, seed=0, steps=100000, epoch_steps=10000)
+    if experiment == "cheetah-sb3-matched":
+        for seed in (0, 1, 2, 3, 4) if seeds is None else seeds:
+            run_sb3(root, seed, steps=100000, epoch_steps=10000, matched=True)
+        return None
     for env_name, agent, seed, arguments, _ in EXPERIMENTS[experiment]:
         if seeds is not None and seed not in seeds:
             continue
@@ -83,16 +92,39 @@ def run(root, experiment, seeds=None):
                            stdout=output, stderr=subprocess.STDOUT)
 
 
-def run_sb3(root, seed, steps, epoch_steps, test_episodes=5):
-    """SB3 SAC (its defaults: batch 256, 1 update per step from step 100, lr 3e-4, learned
-    alpha), tested like the Trainer: `test_episodes` deterministic episodes every
-    `epoch_steps` on an env seeded apart; writes a log.csv with the same columns."""
+def matched_sb3_sac(seed):
+    """SB3 SAC as close to Tonic's default SAC as SB3 allows: fixed alpha 0.2, batch 100, 50
+    gradient steps every 50 env steps from step 10k, uniform random actions until step 20k
+    (SB3 ties the random phase to `learning_starts`, so the subclass extends it alone), and
+    Tonic's 256x256 ReLU networks, lr 3e-4, gamma 0.99, tau 0.005 and 1e6 replay (SB3's
+    defaults already). Not matched: Tonic's observation normalizer (SB3's VecNormalize would
+    normalize at storage time, not at update time)."""
     import gymnasium
     from stable_baselines3 import SAC
 
-    path = os.path.join(root, "HalfCheetah-v5", "SB3-SAC", str(seed))
-    learn_and_log(lambda: SAC("MlpPolicy", gymnasium.make("HalfCheetah-v5"), seed=seed, verbose=0), "HalfCheetah-v5",
-                  path, seed, steps, epoch_steps, test_episodes)
+    class MatchedSAC(SAC):
+        def _sample_action(self, learning_starts, *args, **kwargs):
+            return super()._sample_action(max(learning_starts, 20000), *args, **kwargs)
+
+    return MatchedSAC("MlpPolicy", gymnasium.make("HalfCheetah-v5"), ent_coef=0.2, batch_size=100, train_freq=50,
+                      gradient_steps=50, learning_starts=10000, seed=seed, verbose=0)
+
+
+def run_sb3(root, seed, steps, epoch_steps, test_episodes=5, matched=False):
+    """SB3 SAC, with its defaults (batch 256, 1 update per step from step 100, lr 3e-4, learned
+    alpha) or `matched_sb3_sac`, tested like the Trainer: `test_episodes` deterministic
+    episodes every `epoch_steps` on an env seeded apart; writes a log.csv with the same
+    columns. A seed whose log.csv exists is skipped."""
+    import gymnasium
+    from stable_baselines3 import SAC
+
+    path = os.path.join(root, "HalfCheetah-v5", "SB3-SAC-matched" if matched else "SB3-SAC", str(seed))
+    if os.path.exists(os.path.join(path, "log.csv")):
+        print(f"skip {path}: already trained", flush=True)
+        return
+    make_model = (lambda: matched_sb3_sac(seed)) if matched else (
+        lambda: SAC("MlpPolicy", gymnasium.make("HalfCheetah-v5"), seed=seed, verbose=0))
+    learn_and_log(make_model, "HalfCheetah-v5", path, seed, steps, epoch_steps, test_episodes)
 
 
 def quote(argument):
@@ -135,7 +167,7 @@ def report(root, output):
              "Each cell: the mean score of the 5 deterministic test episodes of one epoch.", "",
              "Commands (one thread per run, `nice -n 10`, run folders under the root):", "", "```"]
     lines += [f"nice -n 10 python benchmark/learn_sac_mpo.py run {name} --root {root}"
-              for name in (*EXPERIMENTS, "cheetah-sb3")]
+              for name in (*EXPERIMENTS, *SB3_EXPERIMENTS)]
     lines += [f"python benchmark/learn_sac_mpo.py report --root {root} --output benchmark/results/learning_sac_mpo.md",
               "```", "", "Each tonic_trl run is `python -m tonic_trl.train ARGS --seed SEED` with:", ""]
     for name, runs in EXPERIMENTS.items():
@@ -161,7 +193,7 @@ def report(root, output):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "report"))
-    parser.add_argument("experiment", nargs="?", choices=(*EXPERIMENTS, "cheetah-sb3"))
+    parser.add_argument("experiment", nargs="?", choices=(*EXPERIMENTS, *SB3_EXPERIMENTS))
     parser.add_argument("--root", default="/tmp/sac_mpo_runs")
     parser.add_argument("--seeds", nargs="+", type=int, help="run only these seeds")
     parser.add_argument("--output")
