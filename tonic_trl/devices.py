@@ -40,6 +40,19 @@ def resolve(device=None):
     return device
 
 
+def on_device(option, device, *optimizers):
+    """Whether an agent takes one of its algorithm's decisions (PPO's KL stop, A2C's skip of
+    a segment whose advantages are all 0, TRPO's line search) on the device instead of
+    reading a value on the host: an explicit True/False wins; None means on the device
+    exactly when `device` is CUDA (where each host read waits for the device; on the CPU a
+    read is free and the device path only costs time) and every one of `optimizers`, whose
+    steps it may skip, is a fused one (`optimizers.step(skip=)`)."""
+    if option is not None:
+        return bool(option)
+    return torch.device(device).type == "cuda" and all(
+        group.get("fused") for optimizer in optimizers for group in optimizer.param_groups)
+
+
 def device_of(module, default="cpu"):
     """The device of a module's first parameter or buffer (`default` for one with neither)."""
     for tensor in (*module.parameters(), *module.buffers()):

@@ -6,7 +6,7 @@ from torchrl.data import Categorical
 from torchrl.modules import ValueOperator
 from torchrl.envs.utils import ExplorationType
 
-from tonic_trl import losses, models, normalizers, optimizers, replays, seeding
+from tonic_trl import devices, losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent
 from tonic_trl.agents.ddpg import build
 
@@ -46,13 +46,18 @@ class A2C(Agent):
     `model(observation_size, action_count, discrete=True)`); `loss(actor, critic)` returns a
     `losses.OnPolicyLoss`, whose `actor_loss` and `critic_loss` the agent steps;
     `actor_optimizer(params)` / `critic_optimizer(params)` return optimizers; `replay` is a Segment.
+    `skip_on_device` (None: on CUDA with a fused actor optimizer, see `devices.on_device`)
+    decides Tonic's skip of a segment whose advantages are all 0 on the device, by undoing
+    its actor steps (`optimizers.step(skip=)`), instead of reading it on the host.
     """
 
     test_exploration = ExplorationType.RANDOM  # Tonic tests on-policy agents with sampled actions
+    _actor_skip = False  # this segment's zero-advantage skip (`_zero_advantage_skip`)
 
     def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, critic_optimizer=None,
-                 **options):
+                 skip_on_device=None, **options):
         super().__init__(**options)
+        self.skip_on_device = skip_on_device
         self.model = model or default_model
         self.replay = replay or replays.Segment()
         self.loss_fn = loss or losses.StochasticPolicyGradientLoss
@@ -90,8 +95,7 @@ class A2C(Agent):
             values, next_values = self.loss.values(batch), self.loss.values(batch.get("next"))
         self.replay.store(batch)
         self.replay.compute_returns(values, next_values)
-        # Tonic skips actor steps when every advantage is 0 (an Adam step is not a no-op then).
-        self._train_actor = bool(batch.get("advantage").any())
+        self._actor_skip = self._zero_advantage_skip(batch.get("advantage"))
         metrics = self._update_actor_critic()
         if normalizer is not None:
             normalizer.update()  # after all gradient steps, so the first segment uses the identity
@@ -105,13 +109,25 @@ class A2C(Agent):
         critic = [self._critic_step(batch) for batch in self.replay.get(*self.loss.in_keys)]
         return {**_stack("critic", critic), "critic/iterations": len(critic)}
 
+    def _zero_advantage_skip(self, advantage):
+        """Tonic skips the actor's steps when every advantage is 0 (an Adam step is not a
+        no-op then): True or False read on the host, or with `skip_on_device` a 0-d flag
+        that the actor's steps apply on the device."""
+        zero = ~advantage.any()
+        if devices.on_device(self.skip_on_device, self.device, self.actor_optimizer):
+            return zero.float()
+        return bool(zero)
+
     def _actor_step(self, batch, skip=None):
-        """A gradient step of the actor (undone on the device where `skip` is 1, see
-        `optimizers.step`); without one (every advantage 0) just its loss's metrics."""
-        if self._train_actor:
-            return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer, skip=skip)
-        with torch.no_grad():
-            return self.loss.actor_loss(batch)
+        """A gradient step of the actor (undone on the device where `skip` or the segment's
+        skip flag is 1, see `optimizers.step`); in a skipped segment whose skip was read on
+        the host, just its loss's metrics."""
+        if self._actor_skip is True:
+            with torch.no_grad():
+                return self.loss.actor_loss(batch)
+        if self._actor_skip is not False:  # the flag on the device
+            skip = self._actor_skip if skip is None else torch.maximum(skip, self._actor_skip)
+        return optimizers.step(self.loss.actor_loss(batch), self.actor_optimizer, skip=skip)
 
     def _critic_step(self, batch):
         return optimizers.step(self.loss.critic_loss(batch), self.critic_optimizer)

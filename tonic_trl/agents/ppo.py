@@ -2,7 +2,7 @@
 
 import torch
 
-from tonic_trl import losses
+from tonic_trl import devices, losses
 from tonic_trl.agents.a2c import A2C, _stack, default_model  # noqa: F401 (PPO uses A2C's model)
 
 
@@ -15,21 +15,22 @@ class PPO(A2C):
     kept) and the critic goes on to 80.
 
     Reading that stop on the host waits for the device at every actor iteration. With
-    `stop_on_device=True` (for a GPU; off by default) no iteration reads it: every one
+    `stop_on_device` (None, the default: on CUDA with a fused actor optimizer, see
+    `devices.on_device`; on the CPU the host read is cheaper) no iteration reads it: every one
     evaluates the actor loss, and once stopped its step is skipped on the device (parameters
-    and Adam state unchanged; it needs a fused actor optimizer, as the default Adam); the
+    and Adam state unchanged; True needs a fused actor optimizer, as the default Adam); the
     stopped iterations' metrics are dropped at the end of the update, one host read per
     segment. The learning is the same, at the cost of the evaluations after the stop.
     """
 
     def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, critic_optimizer=None,
-                 stop_on_device=False, **options):
+                 stop_on_device=None, **options):
         super().__init__(model=model, replay=replay, loss=loss or losses.ClippedRatioLoss,
                          actor_optimizer=actor_optimizer, critic_optimizer=critic_optimizer, **options)
         self.stop_on_device = stop_on_device
 
     def _update_actor_critic(self):
-        if self.stop_on_device:
+        if devices.on_device(self.stop_on_device, self.device, self.actor_optimizer):
             return self._update_with_stop_on_device()
         actor, critic = [], []
         train_actor = True

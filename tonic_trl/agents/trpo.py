@@ -13,6 +13,7 @@ class TRPO(A2C):
     e.g. `lambda params: tonic_trl.losses.ConjugateGradient(params, constraint_threshold=0.02)`;
     `loss=lambda actor, critic: tonic_trl.losses.TRPOLoss(actor, critic, kl_reduction="sum")` sums
     the KL over action dims as Tonic's TensorFlow version did (the default averages, as its torch one).
+    On CUDA the ConjugateGradient searches on the device (its `on_device` option).
     """
 
     def __init__(self, model=None, replay=None, loss=None, actor_optimizer=None, critic_optimizer=None,
@@ -20,6 +21,9 @@ class TRPO(A2C):
         super().__init__(model=model, replay=replay, loss=loss or losses.TRPOLoss,
                          actor_optimizer=actor_optimizer or losses.ConjugateGradient,
                          critic_optimizer=critic_optimizer, **options)
+
+    def _zero_advantage_skip(self, advantage):
+        return False  # no read: the step's own test is Tonic's skip (all advantages 0: g = 0, no step)
 
     def _update_actor_critic(self):
         actor = self.actor_optimizer.step(self.loss, self.replay.get_full(*self.loss.in_keys))

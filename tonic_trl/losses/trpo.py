@@ -18,6 +18,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
+from tonic_trl import devices
 from tonic_trl.losses.common import OnPolicyLoss, categorical, distribution, gaussian, policy_parameters
 
 
@@ -104,14 +105,17 @@ class ConjugateGradient:
     forward passes). Stateless apart from its parameters.
 
     Host reads (on a GPU, each waits for the device): one for the g = 0 test and one per
-    line-search candidate tried (usually one), per segment. They are the algorithm's own
-    decisions; testing all candidates without reads would cost `backtrack_steps` forward
-    passes each time instead of the usual one.
+    line-search candidate tried (usually one), per segment. With `on_device` (None: when the
+    parameters are on CUDA) there are none: every candidate and theta_0 are evaluated
+    (`backtrack_steps + 1` evaluations instead of the usual one) and torch.where keeps the
+    first accepted candidate, theta_0 when none is, and no step when g = 0: the same
+    parameters and metrics as the host-read search.
     """
 
     def __init__(self, parameters, conjugate_gradient_steps=10, damping_coefficient=0.1,
-                 constraint_threshold=0.01, backtrack_steps=10, backtrack_coefficient=0.8):
+                 constraint_threshold=0.01, backtrack_steps=10, backtrack_coefficient=0.8, on_device=None):
         self.parameters = [parameter for parameter in parameters if parameter.requires_grad]
+        self.on_device = on_device
         self.conjugate_gradient_steps = conjugate_gradient_steps
         self.damping_coefficient = damping_coefficient
         self.constraint_threshold = constraint_threshold
@@ -121,9 +125,11 @@ class ConjugateGradient:
         """One TRPO step of `loss_module` (a TRPOLoss) on `tensordict`; returns its metrics
         "loss", "kl" (at the kept parameters) and "backtrack_steps"."""
         parameters = self.parameters
+        on_device = devices.on_device(self.on_device, parameters[0].device)
         loss = loss_module.actor_loss(tensordict)["loss_objective"]
         gradient = _flat(torch.autograd.grad(loss, parameters))
-        if not bool(gradient.square().sum() > 0):
+        moves = gradient.square().sum() > 0
+        if not on_device and not bool(moves):
             zero = gradient.new_zeros(())
             return TensorDict(loss=zero, kl=zero, backtrack_steps=zero)
         kl_gradient = _flat(torch.autograd.grad(loss_module.kl(tensordict), parameters, create_graph=True))
@@ -133,9 +139,14 @@ class ConjugateGradient:
             return product + self.damping_coefficient * vector
 
         direction = self._solve(fisher_product, gradient)
+        if on_device:  # g = 0 gives a NaN direction (0 / 0): a zero one keeps the evaluations finite
+            direction = torch.where(moves, direction, 0.0)
         step_size = torch.sqrt(2 * self.constraint_threshold / (direction @ fisher_product(direction) + 1e-8))
         start, start_loss = _flat(parameters).detach().clone(), loss.detach()
         with torch.no_grad():
+            if on_device:
+                return self._search_on_device(loss_module, tensordict, start, start_loss, step_size, direction,
+                                              moves)
             for index in range(self.backtrack_steps):
                 self._assign(start - step_size * self.backtrack_coefficient ** index * direction)
                 kl, loss = loss_module.kl(tensordict), loss_module.actor_loss(tensordict)["loss_objective"]
@@ -147,6 +158,26 @@ class ConjugateGradient:
                 kl, loss = loss_module.kl(tensordict), loss_module.actor_loss(tensordict)["loss_objective"]
                 steps = self.backtrack_steps + 1
         return TensorDict(loss=loss, kl=kl, backtrack_steps=torch.tensor(float(steps), device=loss.device))
+
+    def _search_on_device(self, loss_module, tensordict, start, start_loss, step_size, direction, moves):
+        """The backtracking line search without a host read (see the class)."""
+        def evaluate():
+            return loss_module.kl(tensordict), loss_module.actor_loss(tensordict)["loss_objective"]
+
+        kl, loss = evaluate()  # at theta_0, what a failed search restores and reports
+        kept, steps = start, torch.full_like(loss, self.backtrack_steps + 1)
+        found = torch.zeros_like(moves)
+        for index in range(self.backtrack_steps):
+            candidate = start - step_size * self.backtrack_coefficient ** index * direction
+            self._assign(candidate)
+            candidate_kl, candidate_loss = evaluate()
+            first = ~found & (candidate_kl <= self.constraint_threshold) & (candidate_loss <= start_loss)
+            kept, steps = torch.where(first, candidate, kept), torch.where(first, index + 1.0, steps)
+            kl, loss = torch.where(first, candidate_kl, kl), torch.where(first, candidate_loss, loss)
+            found = found | first
+        self._assign(torch.where(moves, kept, start))
+        return TensorDict(loss=torch.where(moves, loss, 0.0), kl=torch.where(moves, kl, 0.0),
+                          backtrack_steps=torch.where(moves, steps, 0.0))
 
     def _solve(self, product, b):
         """Conjugate gradient for product(x) = b, starting from x = 0."""
