@@ -28,6 +28,15 @@ def importance_weighted_objective(ratio, advantage):
     return -(ratio * advantage).mean()
 
 
+def categorical_kl(policy, old):
+    """KL(policy || old) of two categoricals, computed as torch.distributions.kl_divergence
+    does (inf where old has probability 0, 0 where policy has), with torch.where instead of
+    its boolean-mask assignments, which read the mask on the host on a GPU."""
+    terms = policy.probs * (policy.logits - old.logits)
+    terms = torch.where((old.probs == 0).expand_as(terms), torch.inf, terms)
+    return torch.where((policy.probs == 0).expand_as(terms), 0.0, terms).sum(-1)
+
+
 class TRPOLoss(OnPolicyLoss):
     """Actor loss_objective = -mean(exp(log pi - log pi_old) A), and `kl(tensordict)`:
     KL(pi || pi_old) of the Gaussians under the policies (for a tanh-squashed one, the same as
@@ -78,7 +87,7 @@ class TRPOLoss(OnPolicyLoss):
         policy = distribution(self.actor_network, tensordict)
         if categorical(policy):
             old = torch.distributions.Categorical(logits=tensordict.get(keys.logits), validate_args=False)
-            return torch.distributions.kl_divergence(policy, old).mean()
+            return categorical_kl(policy, old).mean()
         new = gaussian(policy)
         old = torch.distributions.Normal(tensordict.get(keys.loc), tensordict.get(keys.scale),
                                          validate_args=False)
