@@ -13,8 +13,9 @@ Workloads (the functions of speed_offpolicy.py and speed_ppo.py, given the devic
   env steps/s after the first segment ("steady": its compilation and warm-up left out) and
   over the whole run.
 Systems: tonic_trl (`agents.X(device=...)`, eager), tonic_trl-compiled (`compile=True`;
-`--compile reduce-overhead` adds CUDA graphs on CUDA), for PPO only tonic_trl-stop-on-device
-(`PPO(stop_on_device=True)`: the actor's KL stop without a host read per iteration), sb3
+`--compile reduce-overhead` adds CUDA graphs on CUDA), for PPO only tonic_trl-host-reads
+(`PPO(stop_on_device=False, skip_on_device=False)`: Tonic's KL stop and zero-advantage skip
+read on the host, the CPU's default; on CUDA plain tonic_trl decides both on the device), sb3
 (`device=`), hand (the CleanRL-style loops of those scripts run with the device as the default device: networks,
 replay and indices on it, the observation crossing each step). The envs run on the CPU in
 every system. Each measurement is a fresh process; per round the eager systems of every
@@ -22,7 +23,9 @@ algorithm run first, then the compiled ones (the slowest to start); the ratios c
 the same run. A system that fails is reported with its error line and the others go on;
 past `--budget` seconds the remaining measurements are skipped (so a GPU lease is not
 overrun). LeanRL's reference: SAC at 725 env steps/s compiled with CUDA graphs on an H100
-(CleanRL's eager SAC: about 145).
+(CleanRL's eager SAC: about 145). Last, unless `--paths-rounds 0`, `speed_device_paths.py`
+times the on-policy agents' device-side decisions (PPO's stop and skip, A2C's skip, TRPO's
+line search) against their host reads, update by update on the same device.
 """
 
 import argparse
@@ -34,8 +37,8 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SYSTEMS = ("tonic_trl", "sb3", "hand", "tonic_trl-compiled", "tonic_trl-stop-on-device")
-PPO_ONLY = ("tonic_trl-stop-on-device",)  # PPO(stop_on_device=True): the KL stop without host reads
+SYSTEMS = ("tonic_trl", "sb3", "hand", "tonic_trl-compiled", "tonic_trl-host-reads")
+PPO_ONLY = ("tonic_trl-host-reads",)  # PPO with the KL stop and skip read on the host (the CPU default)
 LEANRL_SAC = 725.0  # env steps/s, LeanRL's compiled SAC with CUDA graphs on an H100
 
 
@@ -57,8 +60,8 @@ def child(algorithm, system, device, compile_mode, end, segments):
     from benchmark import speed_ppo as ppo
     if system == "tonic_trl":
         result = ppo.measure_tonic_trl(segments, 0, device=device)
-    elif system == "tonic_trl-stop-on-device":
-        result = ppo.measure_tonic_trl(segments, 0, device=device, stop_on_device=True)
+    elif system == "tonic_trl-host-reads":
+        result = ppo.measure_tonic_trl(segments, 0, device=device, on_device=False)
     elif system == "tonic_trl-compiled":
         result = ppo.measure_tonic_trl(segments, 0, device=device, compile=compile_option)
     elif system == "sb3":
@@ -86,6 +89,24 @@ def measure(algorithm, system, args):
     result = json.loads(output.stdout.strip().splitlines()[-1])
     result["process_seconds"] = time.perf_counter() - start
     return result
+
+
+def device_paths(args, seconds_left):
+    """speed_device_paths.py's table on this device (host reads against device-side decisions)."""
+    if seconds_left is not None and seconds_left <= 0:
+        return "Device paths: skipped (past the budget)"
+    command = [sys.executable, "-m", "benchmark.speed_device_paths", "--device", args.device,
+               "--rounds", str(args.paths_rounds)]
+    timeout = args.timeout if seconds_left is None else min(args.timeout, max(seconds_left, 60))
+    try:
+        output = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return f"Device paths: timed out after {timeout:.0f} s"
+    lines = [line for line in output.stdout.splitlines() if line.strip() and "[torchrl]" not in line]
+    if output.returncode != 0:
+        errors = [line for line in output.stderr.strip().splitlines() if line.strip()]
+        lines.append(f"Device paths failed: {errors[-1] if errors else output.returncode}")
+    return "Device paths (speed_device_paths.py):\n\n" + "\n".join(lines)
 
 
 def device_name(device):
@@ -135,6 +156,8 @@ def main():
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
     parser.add_argument("--timeout", type=float, default=900, help="seconds per measurement")
     parser.add_argument("--budget", type=float, help="seconds for the whole run: later measurements are skipped")
+    parser.add_argument("--paths-rounds", type=int, default=6,
+                        help="rounds of speed_device_paths.py after the table (0: not run)")
     parser.add_argument("--output", help="also write the table to this markdown file")
     parser.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -167,6 +190,8 @@ def main():
                       f"process; off-policy window 5500->{args.end}, PPO {args.segments} segments (steady: after "
                       f"the first); compile mode {args.compile}; {args.rounds} round(s).", "",
                       table(results, algorithms)])
+    if args.paths_rounds > 0:
+        text += "\n\n" + device_paths(args, args.budget - (time.perf_counter() - start) if args.budget else None)
     print("\n" + text)
     if args.output:
         with open(args.output, "w") as file:

@@ -47,7 +47,9 @@ def steady(result):
     return (len(starts) - 2) * SEGMENT / (starts[-1] - starts[1]) if len(starts) > 2 else float("nan")
 
 
-def measure_tonic_trl(segments, seed, kl_threshold=0.015, device="cpu", compile=False, stop_on_device=False):
+def measure_tonic_trl(segments, seed, kl_threshold=0.015, device="cpu", compile=False, on_device=None):
+    """`on_device`: None, the agent's defaults (the host reads on the CPU, the device paths on
+    CUDA); True or False sets both of PPO's (`stop_on_device`, `skip_on_device`)."""
     import torch
 
     import tonic_trl
@@ -58,7 +60,8 @@ def measure_tonic_trl(segments, seed, kl_threshold=0.015, device="cpu", compile=
     env.set_seed(seed)
     agent = tonic_trl.agents.PPO(
         loss=lambda actor, critic: losses.ClippedRatioLoss(actor, critic, kl_threshold=kl_threshold),
-        device=device, compile=compile, **({"stop_on_device": True} if stop_on_device else {}))
+        device=device, compile=compile,
+        **({} if on_device is None else {"stop_on_device": on_device, "skip_on_device": on_device}))
     agent.initialize(env.observation_spec, env.action_spec, seed=seed)
     trainer = tonic_trl.Trainer(steps=segments * SEGMENT, epoch_steps=10 ** 9, save_steps=10 ** 9,
                                 test_episodes=0, show_progress=False)

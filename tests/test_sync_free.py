@@ -130,6 +130,7 @@ CUDA_CONFIGURATION = {
     "MPO": lambda: agents.MPO(replay=small_buffer(3)),
     "DQN": lambda: agents.DQN(replay=small_buffer(3)),
     "DecQN": lambda: agents.DecQN(replay=small_buffer(3)),
+    "D4PG-PER": lambda: agents.D4PG(replay=small_buffer(3, replays.PrioritizedSampler(5000, alpha=0.6, beta=0.4))),
     "PPO-CartPole": lambda: agents.PPO(replay=segment(), stop_on_device=True, skip_on_device=True),
     "A2C-CartPole": lambda: agents.A2C(replay=segment(), skip_on_device=True),
     "TRPO-CartPole": lambda: agents.TRPO(replay=segment(),
@@ -165,7 +166,10 @@ def reads_per_update(agent, name="Pendulum-v1", steps=300, inserted=None):
     return records
 
 
-@pytest.mark.parametrize("name", CUDA_CONFIGURATION)
+@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xfail(
+    strict=True, reason="TorchRL's PrioritizedSampler reads the trees' total and minimum and the "
+    "largest priority on the host at every sampled and updated batch")) if name == "D4PG-PER" else name
+    for name in CUDA_CONFIGURATION])
 def test_the_update_makes_no_host_read_in_its_cuda_configuration(in_tmp_path, name):
     records = reads_per_update(CUDA_CONFIGURATION[name](), ENVIRONMENT.get(name, "Pendulum-v1"))
     assert len(records) >= 2
