@@ -23,9 +23,10 @@ algorithm run first, then the compiled ones (the slowest to start); the ratios c
 the same run. A system that fails is reported with its error line and the others go on;
 past `--budget` seconds the remaining measurements are skipped (so a GPU lease is not
 overrun). LeanRL's reference: SAC at 725 env steps/s compiled with CUDA graphs on an H100
-(CleanRL's eager SAC: about 145). Last, unless `--paths-rounds 0`, `speed_device_paths.py`
+(CleanRL's eager SAC: about 145). First, unless `--paths-rounds 0`, `speed_device_paths.py`
 times the on-policy agents' device-side decisions (PPO's stop and skip, A2C's skip, TRPO's
-line search) against their host reads, update by update on the same device.
+line search) against their host reads, update by update on the same device (at most 150 s,
+counted in the budget); its table is printed after the main one.
 """
 
 import argparse
@@ -91,13 +92,11 @@ def measure(algorithm, system, args):
     return result
 
 
-def device_paths(args, seconds_left):
+def device_paths(args):
     """speed_device_paths.py's table on this device (host reads against device-side decisions)."""
-    if seconds_left is not None and seconds_left <= 0:
-        return "Device paths: skipped (past the budget)"
     command = [sys.executable, "-m", "benchmark.speed_device_paths", "--device", args.device,
                "--rounds", str(args.paths_rounds)]
-    timeout = args.timeout if seconds_left is None else min(args.timeout, max(seconds_left, 60))
+    timeout = min(args.timeout, 150)
     try:
         output = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -157,7 +156,7 @@ def main():
     parser.add_argument("--timeout", type=float, default=900, help="seconds per measurement")
     parser.add_argument("--budget", type=float, help="seconds for the whole run: later measurements are skipped")
     parser.add_argument("--paths-rounds", type=int, default=6,
-                        help="rounds of speed_device_paths.py after the table (0: not run)")
+                        help="rounds of speed_device_paths.py, run first, shown after the table (0: not run)")
     parser.add_argument("--output", help="also write the table to this markdown file")
     parser.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -173,6 +172,9 @@ def main():
     results = {algorithm: {system: [] for system in systems if algorithm == "ppo" or system not in PPO_ONLY}
                for algorithm in algorithms}
     start = time.perf_counter()
+    paths = device_paths(args) if args.paths_rounds > 0 else None
+    if paths is not None:
+        print(paths, flush=True)
     for round_ in range(args.rounds):
         eager = [(algorithm, system) for algorithm in algorithms for system in results[algorithm]
                  if "compiled" not in system]
@@ -190,8 +192,8 @@ def main():
                       f"process; off-policy window 5500->{args.end}, PPO {args.segments} segments (steady: after "
                       f"the first); compile mode {args.compile}; {args.rounds} round(s).", "",
                       table(results, algorithms)])
-    if args.paths_rounds > 0:
-        text += "\n\n" + device_paths(args, args.budget - (time.perf_counter() - start) if args.budget else None)
+    if paths is not None:
+        text += "\n\n" + paths
     print("\n" + text)
     if args.output:
         with open(args.output, "w") as file:

@@ -348,10 +348,9 @@ def _categorical_specs(workers=2):
 @pytest.mark.parametrize("agent", [
     "A2C(replay=tonic_trl.replays.Segment(size=1000), skip_on_device={option})",
     "TRPO(replay=tonic_trl.replays.Segment(size=1000), actor_optimizer=lambda p: "
-    "tonic_trl.losses.ConjugateGradient(p, on_device={option}))",
-    "PPO(replay=tonic_trl.replays.Segment(size=1000), stop_on_device={option}, skip_on_device={option})"],
-    ids=["A2C", "TRPO", "PPO"])
+    "tonic_trl.losses.ConjugateGradient(p, on_device={option}))"], ids=["A2C", "TRPO"])
 def test_the_device_paths_give_the_same_log(in_tmp_path, agent):
+    """(PPO's: test_on_policy.py's test_ppo_stop_on_device_gives_the_same_log.)"""
     argv = ["--environment", PENDULUM, "--seed", "1", "--trainer",
             "tonic_trl.Trainer(steps=2000, epoch_steps=1000, save_steps=2000, test_episodes=1, show_progress=False)"]
     logs = []
