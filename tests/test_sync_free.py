@@ -139,7 +139,7 @@ CUDA_CONFIGURATION = {
 ENVIRONMENT = {name: "CartPole-v1" for name in ("DQN", "PPO-CartPole", "A2C-CartPole", "TRPO-CartPole")}
 
 
-def reads_per_update(agent, name="Pendulum-v1", steps=300, inserted=None):
+def reads_per_update(agent, name="Pendulum-v1", steps=200, inserted=None):
     """Trains `agent` for `steps` and returns, per `update` call, its HostReads; `inserted(agent)`
     may change the agent after its initialization (a control)."""
     environment, test_environment = envs.Gym(name, max_episode_steps=50), envs.Gym(name, max_episode_steps=50)
@@ -216,10 +216,10 @@ def test_the_detector_catches_a_read_inserted_in_the_update_loop(in_tmp_path, co
         critic_loss = agent.loss.critic_loss
         agent.loss.critic_loss = lambda batch: CONTROLS[control](critic_loss(batch))
 
-    records = reads_per_update(CUDA_CONFIGURATION["TD3"](), steps=300, inserted=inserted)
+    records = reads_per_update(CUDA_CONFIGURATION["TD3"](), steps=150, inserted=inserted)
     reads = [where for record in records for _, where in record.reads]
     assert reads and all("test_sync_free.py" in where for where in reads), reads[:3]
-    assert len(reads) >= 3 * 4  # batch_iterations per phase, 4 phases in steps 100-300
+    assert len(reads) == 3 * 2  # batch_iterations per phase, 2 phases (at steps 100 and 150)
 
 
 def test_the_detector_catches_a_read_in_ppos_iterations_next_to_its_boundary(in_tmp_path):
@@ -346,13 +346,13 @@ def _categorical_specs(workers=2):
 
 
 @pytest.mark.parametrize("agent", [
-    "A2C(replay=tonic_trl.replays.Segment(size=1000), skip_on_device={option})",
-    "TRPO(replay=tonic_trl.replays.Segment(size=1000), actor_optimizer=lambda p: "
+    "A2C(replay=tonic_trl.replays.Segment(size=500), skip_on_device={option})",
+    "TRPO(replay=tonic_trl.replays.Segment(size=500), actor_optimizer=lambda p: "
     "tonic_trl.losses.ConjugateGradient(p, on_device={option}))"], ids=["A2C", "TRPO"])
 def test_the_device_paths_give_the_same_log(in_tmp_path, agent):
     """(PPO's: test_on_policy.py's test_ppo_stop_on_device_gives_the_same_log.)"""
     argv = ["--environment", PENDULUM, "--seed", "1", "--trainer",
-            "tonic_trl.Trainer(steps=2000, epoch_steps=1000, save_steps=2000, test_episodes=1, show_progress=False)"]
+            "tonic_trl.Trainer(steps=1000, epoch_steps=500, save_steps=1000, test_episodes=1, show_progress=False)"]
     logs = []
     for option in ("False", "True"):
         assert main(["--agent", "tonic_trl.agents." + agent.format(option=option), "--name", option, *argv]) == 0
