@@ -33,6 +33,9 @@ Systems:
   reported for reference.
 - tonic_trl-no-normalizer (td3): tonic_trl's TD3 without its observation normalizer, the
   same maths as SB3's and the hand loops'.
+- tonic_trl-list-critics (sac): tonic_trl's SAC with its twin critics as a plain list of two
+  ValueOperators (two addmm per layer) instead of the stacked `models.Ensemble` (one baddbmm
+  per layer); the same initial weights (`list_critics`).
 - tonic_trl-other (with `--other PATH`): the tonic_trl system run from another checkout,
   e.g. an older commit's (`git worktree add /tmp/520db25 520db25`), for paired before/after
   ratios.
@@ -81,7 +84,36 @@ def td3_model(normalize=True, hidden=256):
     return functools.partial(td3.default_model, sizes=(hidden, hidden), normalize=normalize)
 
 
-def tonic_trl_system(algorithm, batch_size=BATCH, normalize=True, device="cpu", compile=False):
+def list_critics(model):
+    """`model` with its stacked critic (a ValueOperator over a `models.Ensemble`) replaced by a
+    plain list of ValueOperators, one per member, with the members' weights (the same initial
+    values) and the shared normalizer; the agent then evaluates each critic on its own."""
+    from torch import nn
+    from torchrl.modules import ValueOperator
+
+    operator = model.critic
+    critics = []
+    for index in range(operator.module.size):
+        network = copy.deepcopy(operator.module.network)  # deepcopy keeps the shared normalizer shared
+        for name, module in list(network.named_modules()):
+            if type(module).__name__ == "StackedLinear":  # (also in a renamed copy of the package)
+                linear = nn.Linear(*module.weight.shape[1:])
+                with torch.no_grad():
+                    linear.weight.copy_(module.weight[index].t()), linear.bias.copy_(module.bias[index, 0])
+                parent, _, child = name.rpartition(".")
+                setattr(network.get_submodule(parent) if parent else network, child, linear)
+        critics.append(ValueOperator(network, in_keys=list(operator.in_keys)))
+    model.critic = nn.ModuleList(critics)
+    return model
+
+
+def sac_list_model(observation_size, action_size):
+    """SAC's default model with its twin critics as a plain list (`list_critics`)."""
+    from tonic_trl.agents import sac
+    return list_critics(sac.default_model(observation_size, action_size))
+
+
+def tonic_trl_system(algorithm, batch_size=BATCH, normalize=True, device="cpu", compile=False, critics="stacked"):
     from tonic_trl import Trainer, agents, explorations, replays, seeding
     from tonic_trl.envs import Gym
 
@@ -95,6 +127,8 @@ def tonic_trl_system(algorithm, batch_size=BATCH, normalize=True, device="cpu", 
         agent = agents.TD3(model=td3_model(normalize), replay=replay, **options,
                            exploration=explorations.NormalActionNoise(start_steps=WARMUP))
     else:
+        if critics == "list":
+            options["model"] = sac_list_model
         agent = agents.SAC(replay=replay, exploration=explorations.NoActionNoise(start_steps=WARMUP), **options)
     torch.manual_seed(0)
     agent.initialize(env.observation_spec, env.action_spec, seed=seeding.agent_seed(0))
@@ -402,6 +436,7 @@ SYSTEMS = {
             "tonic_default": lambda: tonic_trl_system("td3", batch_size=100),
             "tonic_trl-no-normalizer": lambda: tonic_trl_system("td3", normalize=False)},
     "sac": {"tonic_trl": lambda: tonic_trl_system("sac"), "sb3": lambda: sb3_system("sac"),
+            "tonic_trl-list-critics": lambda: tonic_trl_system("sac", critics="list"),
             "hand": lambda: hand_system(sac_learner),
             "hand-fused": lambda: hand_system(functools.partial(sac_learner, fused=True))},
 }
