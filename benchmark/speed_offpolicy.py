@@ -97,7 +97,7 @@ def list_critics(model):
         network = copy.deepcopy(operator.module.network)  # deepcopy keeps the shared normalizer shared
         for name, module in list(network.named_modules()):
             if type(module).__name__ == "StackedLinear":  # (also in a renamed copy of the package)
-                linear = nn.Linear(*module.weight.shape[1:])
+                linear = nn.utils.skip_init(nn.Linear, *module.weight.shape[1:])  # no draws: the RNG as stacked
                 with torch.no_grad():
                     linear.weight.copy_(module.weight[index].t()), linear.bias.copy_(module.bias[index, 0])
                 parent, _, child = name.rpartition(".")

@@ -13,8 +13,10 @@ from tonic_trl.models.ensemble import Ensemble, StackedLinear
 def test_list_critics_equal_the_stacked_ones():
     torch.manual_seed(0)
     stacked = sac.default_model(5, 2)
+    state = torch.get_rng_state()
     torch.manual_seed(0)
     listed = sac_list_model(5, 2)
+    assert torch.equal(torch.get_rng_state(), state)  # unstacking draws nothing: later samples as stacked
     assert isinstance(stacked.critic.module, Ensemble)
     assert isinstance(listed.critic, nn.ModuleList) and len(listed.critic) == 2
     for critic in listed.critic:
