@@ -88,3 +88,12 @@ def test_tonics_own_builder_strips_the_time_limit_and_rescales():
     env.reset()
     observation, reward, done, info = env.step(np.array([1.0], np.float32))
     assert observation.shape == (3,) and not done
+
+
+def test_the_sweep_passes_the_epoch_length_and_refuses_a_budget_tonic_would_not_log():
+    from benchmark.peers import tonic_sweep
+
+    arguments = tonic_sweep.command("SRC", "cartpole-swingup", "D4PG", 0, 150000, "WORK", epoch_steps=10000)
+    assert "tonic.Trainer(steps=int(150000), epoch_steps=int(10000), show_progress=False)" in arguments
+    with pytest.raises(SystemExit, match="not a multiple of --epoch_steps 20000"):
+        tonic_sweep.main(["SRC", "--agents", "D4PG", "--environments", "cartpole-swingup", "--steps", "150000"])

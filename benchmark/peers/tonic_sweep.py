@@ -1,11 +1,11 @@
 """Runs the original Tonic's seeds one at a time and ships only finished logs.
 
     python -m benchmark.peers.tonic_sweep TONIC_SOURCE --agents TRPO --environments InvertedDoublePendulum-v5 \\
-        --steps 300000 --seeds 0-4 [--data benchmark/data] [--work /tmp/tonic_runs]
+        --steps 300000 --seeds 0-4 [--epoch_steps 20000] [--data benchmark/data] [--work /tmp/tonic_runs]
 
 Every (environment, agent, seed) is Tonic's `train` with its default agent
-(`tonic.torch.agents.<Agent>()`) and its default Trainer except the budget
-(`tonic.Trainer(steps=STEPS, show_progress=False)`), on one torch thread, through
+(`tonic.torch.agents.<Agent>()`) and its default Trainer except the budget and, where given, the epoch length
+(`tonic.Trainer(steps=STEPS, epoch_steps=EPOCH_STEPS, show_progress=False)`), on one torch thread, through
 `benchmark/peers/tonic_v03.py`. It runs in `--work`/<env>/Tonic-<Agent>/<seed>/
 (Tonic's own folder, with its checkpoints and its copy of train.py). Only when
 the process exits 0 and its log reaches STEPS are `config.yaml` and then
@@ -31,6 +31,7 @@ from benchmark.sweep import parse_seeds
 
 ADAPTER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tonic_v03.py")
 AGENTS = ("A2C", "TRPO", "PPO", "DDPG", "D4PG", "TD3", "SAC", "MPO")
+TONIC_EPOCH_STEPS = 20000  # tonic.Trainer's default
 
 
 def builder(environment):
@@ -54,11 +55,11 @@ def last_steps(log_path):
         return None
 
 
-def command(source, environment, agent, seed, steps, work):
+def command(source, environment, agent, seed, steps, work, epoch_steps=TONIC_EPOCH_STEPS):
     return [sys.executable, ADAPTER, source, "--root", work, "--threads", "1", "--",
             "--header", "import tonic.torch", "--agent", f"tonic.torch.agents.{agent}()",
             "--environment", builder(environment),
-            "--trainer", f"tonic.Trainer(steps=int({steps}), show_progress=False)",
+            "--trainer", f"tonic.Trainer(steps=int({steps}), epoch_steps=int({epoch_steps}), show_progress=False)",
             "--seed", str(seed), "--name", f"Tonic-{agent}"]
 
 
@@ -71,7 +72,7 @@ def ship(run, final):
         os.replace(temporary, os.path.join(final, name))
 
 
-def run_one(source, environment, agent, seed, steps, data, work):
+def run_one(source, environment, agent, seed, steps, data, work, epoch_steps=TONIC_EPOCH_STEPS):
     relative = os.path.join(environment, f"Tonic-{agent}", str(seed))
     final, run = os.path.join(data, relative), os.path.join(work, relative)
     done = last_steps(os.path.join(final, "log.csv"))
@@ -80,7 +81,7 @@ def run_one(source, environment, agent, seed, steps, data, work):
         return True
     shutil.rmtree(run, ignore_errors=True)
     os.makedirs(run)
-    arguments = command(source, environment, agent, seed, steps, work)
+    arguments = command(source, environment, agent, seed, steps, work, epoch_steps)
     print(f"start {relative}: {shlex.join(arguments)}", flush=True)
     start = time.time()
     environment_variables = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
@@ -102,17 +103,22 @@ def main(argv=None):
     parser.add_argument("--environments", nargs="+", required=True)
     parser.add_argument("--seeds", nargs="+", default=["0-4"])
     parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--epoch_steps", type=int, default=TONIC_EPOCH_STEPS,
+                        help="Tonic logs only at epoch ends, so STEPS must be a multiple of it")
     parser.add_argument("--data", default="benchmark/data")
     parser.add_argument("--work", default=os.path.join("benchmark", "runs", "tonic"))
     args = parser.parse_args(argv)
     source, data, work = (os.path.abspath(path) for path in (args.source, args.data, args.work))
     seeds = parse_seeds(args.seeds)
+    if args.epoch_steps <= 0 or args.steps % args.epoch_steps:
+        raise SystemExit(f"Error: --steps {args.steps} is not a multiple of --epoch_steps {args.epoch_steps}: Tonic "
+                         f"logs only at epoch ends, so its log would stop short of the budget")
     failed = 0
     for environment in args.environments:
         builder(environment)
         for agent in args.agents:
             for seed in seeds:
-                failed += not run_one(source, environment, agent, seed, args.steps, data, work)
+                failed += not run_one(source, environment, agent, seed, args.steps, data, work, args.epoch_steps)
     return 1 if failed else 0
 
 
