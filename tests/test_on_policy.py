@@ -3,6 +3,7 @@ Tonic's recursion, the observation normalizer in use, the PPO KL early stop, the
 step, and end-to-end runs (smoke, determinism, exact resume) through `tonic_trl.train`.
 """
 
+import contextlib
 import os
 
 import numpy as np
@@ -303,6 +304,101 @@ def test_normalizer_statistics_frozen_between_updates_and_saved_with_counts(tmp_
     every = np.concatenate([every, new.numpy()])
     assert torch.equal(loaded.mean, normalizer.mean) and loaded.count.item() == 940
     np.testing.assert_allclose(loaded.mean.numpy(), every.mean(0), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("shape", [(5, 3), "expanded"])
+def test_normal_log_prob_and_entropy_are_torchs(shape, monkeypatch):
+    """models.Normal's log_prob and entropy give torch's Normal's values and gradients bit for
+    bit, whichever is called first; an entropy without gradient after log_prob (the losses'
+    metric) takes no second log(scale)."""
+    generator = torch.Generator().manual_seed(0)
+    loc_values, actions = torch.randn(5, 3, generator=generator), torch.randn(5, 3, generator=generator)
+    scale_values = torch.rand(5, 3, generator=generator) + 0.1
+    torchs = lambda loc, scale: torch.distributions.Normal(loc, scale, validate_args=False)  # noqa: E731
+
+    def results(distribution_class, order):
+        loc = loc_values.clone().requires_grad_()
+        raw = (scale_values[0].clone() if shape == "expanded" else scale_values.clone()).requires_grad_()
+        policy = distribution_class(loc, raw.expand(5, 3) if shape == "expanded" else raw)
+        outputs = {}
+        for name in order:
+            if name == "metric":
+                with torch.no_grad():
+                    outputs[name] = policy.entropy()
+            else:
+                outputs[name] = getattr(policy, name)(*([actions] if name == "log_prob" else []))
+        total = sum(value.sum() for name, value in outputs.items() if name != "metric")
+        total.backward()
+        return [outputs[name] for name in order] + [loc.grad, raw.grad]
+
+    logs, method, function = [], torch.Tensor.log, torch.log  # counts the logs taken
+    monkeypatch.setattr(torch.Tensor, "log", lambda self: logs.append(self.shape) or method(self))
+    monkeypatch.setattr(torch, "log", lambda tensor: logs.append(tensor.shape) or function(tensor))
+    for order in (("log_prob", "entropy"), ("entropy", "log_prob"), ("log_prob", "metric")):
+        logs.clear()
+        ours = results(tonic_trl.models.Normal, order)
+        assert len(logs) == (1 if "metric" in order else 2)
+        for mine, theirs in zip(ours, results(torchs, order)):
+            assert torch.equal(mine, theirs)
+
+
+def test_normalizer_fixed_reuses_the_output_for_the_same_input_only():
+    normalizer = tonic_trl.normalizers.MeanStd(shape=3)
+    normalizer.record(torch.tensor([[1.0, 2.0, 3.0], [3.0, 6.0, 9.0]]))
+    normalizer.update()
+    observations, other = torch.randn(4, 3), torch.randn(4, 3)
+    expected = (observations - normalizer.mean) / normalizer.std
+    assert normalizer(observations) is not normalizer(observations)  # outside the scope: computed each time
+    with tonic_trl.normalizers.fixed(normalizer):
+        first = normalizer(observations)
+        assert torch.equal(first, expected) and normalizer(observations) is first
+        assert torch.equal(normalizer(other), (other - normalizer.mean) / normalizer.std)
+        assert torch.equal(normalizer(observations), expected)  # the last input only is kept
+        normalizer.record(torch.full((2, 3), 10.0))
+        normalizer.update()  # new statistics: no reuse of the old output
+        assert torch.equal(normalizer(observations), (observations - normalizer.mean) / normalizer.std)
+        assert not torch.equal(normalizer(observations), expected)
+        needs_grad = observations.clone().requires_grad_()
+        assert normalizer(needs_grad) is not normalizer(needs_grad)  # a graph is never shared
+    assert normalizer(observations) is not normalizer(observations)
+    per_key = tonic_trl.normalizers.mean_std({"a": 3, "b": 2})
+    dict_observation = TensorDict(a=torch.randn(4, 3), b=torch.randn(4, 2), batch_size=[4])
+    with tonic_trl.normalizers.fixed(per_key):
+        assert per_key(dict_observation)["b"] is per_key(dict_observation)["b"]
+    with tonic_trl.normalizers.fixed(None):  # no normalizer: nothing to do
+        pass
+
+
+@pytest.mark.parametrize("agent", ["A2C", "PPO-80", "TRPO"])
+def test_update_identical_without_the_reuses(agent, monkeypatch):
+    """Two updates on the same batch (so a reuse kept past the first update's normalizer
+    update would show) give the same parameters and metrics as without the update's reuses
+    (torch's Normal methods, no `normalizers.fixed`)."""
+    def make():
+        if agent == "PPO-80":
+            return PPO(replay=Segment(size=64), loss=lambda actor, critic: losses.ClippedRatioLoss(
+                actor, critic, kl_threshold=float("inf")))
+        return {"A2C": A2C, "TRPO": TRPO}[agent](replay=Segment(size=64))
+
+    def run():
+        model = initialized(make())
+        batch = collected_batch(model)
+        metrics = [model.update(batch, 128), model.update(batch, 256)]
+        return model.model.state_dict(), metrics
+
+    ours = run()
+    monkeypatch.setattr(tonic_trl.models.Normal, "log_prob", torch.distributions.Normal.log_prob)
+    monkeypatch.setattr(tonic_trl.models.Normal, "entropy", torch.distributions.Normal.entropy)
+    monkeypatch.setattr(tonic_trl.normalizers, "fixed", lambda normalizer: contextlib.nullcontext())
+    reference = run()
+    assert ours[0].keys() == reference[0].keys()
+    for key, value in ours[0].items():
+        if torch.is_tensor(value):
+            assert torch.equal(value, reference[0][key]), key
+    for mine, theirs in zip(ours[1], reference[1]):
+        assert mine.keys() == theirs.keys()
+        for key in mine:
+            assert torch.equal(torch.as_tensor(mine[key]), torch.as_tensor(theirs[key])), key
 
 
 # ---------------------------------------------------------------------------

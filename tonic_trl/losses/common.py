@@ -330,6 +330,7 @@ class OnPolicyLoss(ActorCriticLoss):
         """The actor loss's dict: loss_objective (with the entropy bonus), the approximate KL, the
         entropy and, for a Gaussian, the mean std."""
         std = {} if categorical(policy) else {"std": gaussian(policy).stddev.mean().detach()}
+        with torch.no_grad():  # (models.Normal then reuses log_prob's log(scale))
+            mean_entropy = entropy(policy).mean()
         return {"loss_objective": self.with_entropy_bonus(objective, policy),
-                "kl": approximate_kl(old_log_prob, log_prob), "entropy": entropy(policy).mean().detach(),
-                **std, **metrics}
+                "kl": approximate_kl(old_log_prob, log_prob), "entropy": mean_entropy, **std, **metrics}

@@ -65,26 +65,21 @@ class TanhNormal(distributions.Distribution):
 
 class Normal(distributions.Normal):
     """A diagonal Gaussian over the action's dims (log-probs per dim, as torch's Normal);
-    its deterministic sample is the mean. `log_prob` and `entropy` are torch's, sharing one
-    log(scale) per distribution (a loss taking both, as the on-policy losses' metrics do,
-    would take the log of the [batch, dims] scale twice)."""
+    its deterministic sample is the mean. `log_prob` and `entropy` are torch's; an entropy
+    taken without gradient (the on-policy losses' metric) reuses log_prob's log(scale)
+    instead of taking the log of the [batch, dims] scale again."""
 
     def __init__(self, loc, scale):
         super().__init__(loc, scale, validate_args=False)
 
-    def log_scale(self):
-        """log(scale), taken once (again if it was taken without the gradient that is now wanted)."""
-        cached = self.__dict__.get("_log_scale")
-        if cached is None or (not cached.requires_grad and self.scale.requires_grad and torch.is_grad_enabled()):
-            cached = self.__dict__["_log_scale"] = self.scale.log()
-        return cached
-
     def log_prob(self, value):  # torch's Normal.log_prob, term for term
-        var, log_scale = self.scale ** 2, self.log_scale()
+        var = self.scale ** 2
+        log_scale = self.__dict__["_log_scale"] = self.scale.log()
         return -((value - self.loc) ** 2) / (2 * var) - log_scale - math.log(math.sqrt(2 * math.pi))
 
-    def entropy(self):  # torch's Normal.entropy
-        return 0.5 + 0.5 * math.log(2 * math.pi) + self.log_scale()
+    def entropy(self):  # torch's Normal.entropy (with gradient, its own log: the same graph as torch's)
+        log_scale = None if torch.is_grad_enabled() else self.__dict__.get("_log_scale")
+        return 0.5 + 0.5 * math.log(2 * math.pi) + (torch.log(self.scale) if log_scale is None else log_scale)
 
     @property
     def deterministic_sample(self):
