@@ -342,6 +342,36 @@ def test_normal_log_prob_and_entropy_are_torchs(shape, monkeypatch):
             assert torch.equal(mine, theirs)
 
 
+def test_detached_scale_head_keeps_its_scale_only_while_log_scale_is_unchanged():
+    """Without gradient the head's scale is kept; any change of log_scale's values (an
+    optimizer step, an edit through .data, load_state_dict) is seen at the next call; with
+    gradient the scale is recomputed with its graph."""
+    head = tonic_trl.models.DetachedScaleGaussianPolicyHead(4, 3)
+    features = torch.randn(5, 4)
+
+    def expected():
+        return (torch.nn.functional.softplus(head.log_scale.detach()) + 1e-8).clamp(1e-4, 1.0).expand(5, 3)
+
+    with torch.no_grad():
+        first = head(features)[1]
+        assert torch.equal(first, expected()) and head(features)[1].data_ptr() == first.data_ptr()  # kept
+    optimizer = torch.optim.Adam(head.parameters(), lr=0.1, fused=True)
+    head(features)[1].sum().backward()  # with gradient: a graph to log_scale
+    assert head.log_scale.grad is not None
+    optimizer.step()
+    changes = [lambda: None, lambda: head.log_scale.data.fill_(-3.0),
+               lambda: head.load_state_dict({**head.state_dict(), "log_scale": torch.tensor([0.5, 2.0, -1.0])})]
+    seen = [first[0]]
+    for change in changes:
+        change()
+        with torch.inference_mode():
+            scale = head(features)[1]
+        assert torch.equal(scale, expected()) and not any(torch.equal(scale[0], old) for old in seen)
+        seen.append(scale[0].clone())
+    loaded = torch.nn.functional.softplus(torch.tensor([0.5, 2.0, -1.0])) + 1e-8
+    assert torch.equal(scale[0], loaded.clamp(1e-4, 1.0)) and scale[0, 1] == 1.0
+
+
 def test_normalizer_fixed_reuses_the_output_for_the_same_input_only():
     normalizer = tonic_trl.normalizers.MeanStd(shape=3)
     normalizer.record(torch.tensor([[1.0, 2.0, 3.0], [3.0, 6.0, 9.0]]))
