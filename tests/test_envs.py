@@ -671,3 +671,32 @@ def test_distribute_survives_its_template(time_feature, monkeypatch, closing):
     env.set_seed(0)
     steps, _ = rollout(env, [action_of(env, 0.0)] * 3)
     assert steps[-1]["next", "observation"].shape == torch.Size([2, 3 + time_feature])
+
+
+def test_control_suite_reward_colours_at_render():
+    """The reward colours are set when a frame is rendered, as the suite sets them after each
+    step with visualize_reward on, and the steps themselves no longer compute them."""
+    from dm_control import suite
+    from tonic_trl.envs.control_suite import ControlSuiteEnv
+    ours, theirs = ControlSuiteEnv("walker", "walk"), suite.load("walker", "walk", visualize_reward=True)
+    ours.reset(seed=3)
+    theirs.task._random = np.random.RandomState(3)
+    theirs.reset()
+    initial = ours.environment.physics.model.mat_rgba.copy()
+    generator = np.random.default_rng(0)
+    rewards = []
+    for _ in range(30):
+        action = generator.uniform(-1, 1, 6)
+        rewards.append((ours.step(action)[1], theirs.step(action).reward))
+    assert all(mine == reference for mine, reference in rewards)
+    colours = theirs.physics.model.mat_rgba
+    assert not np.array_equal(colours, initial)  # the suite's colours moved with the reward
+    np.testing.assert_array_equal(ours.environment.physics.model.mat_rgba, initial)  # not set per step
+    ours.show_reward()
+    np.testing.assert_array_equal(ours.environment.physics.model.mat_rgba, colours)
+    plain = ControlSuiteEnv("walker", "walk", visualize_reward=False)
+    plain.reset(seed=3)
+    plain.step(np.zeros(6))
+    before = plain.environment.physics.model.mat_rgba.copy()
+    plain.show_reward()
+    np.testing.assert_array_equal(plain.environment.physics.model.mat_rgba, before)

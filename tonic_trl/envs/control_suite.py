@@ -7,6 +7,10 @@ termination is a termination: the suite's time limit is lifted, and the episode
 length is counted by `Workers`, so reaching it is a truncation. A physics error
 (MuJoCo instability) ends the episode as a termination and is written to
 `crashes.txt` in the run folder (`$TONIC_TRL_RUN_PATH`), or warned about.
+With `visualize_reward` (the suite's option: the colours show the reward), the colours are
+set when a frame is rendered, from the reward of the state shown, not after every step:
+the suite's after-step colouring computes the task's reward a second time per step, which
+costs a third of a walker step (benchmark/results/parity.md).
 """
 
 import os
@@ -64,8 +68,8 @@ class ControlSuiteEnv(gymnasium.Env):
         check_task(domain, task)
         self.name = f"{domain}-{task}"
         self.environment = suite.load(domain, task, task_kwargs=task_kwargs,
-                                      environment_kwargs=environment_kwargs,
-                                      visualize_reward=visualize_reward)
+                                      environment_kwargs=environment_kwargs, visualize_reward=False)
+        self.visualize_reward = bool(visualize_reward)  # applied in render()
         self.step_limit = int(self.environment._step_limit)
         self.environment._step_limit = float("inf")  # our own counter ends episodes
         sizes = {key: int(np.prod(spec.shape)) for key, spec in self.environment.observation_spec().items()}
@@ -115,7 +119,19 @@ class ControlSuiteEnv(gymnasium.Env):
 
     def render(self):
         height, width = self.render_size
+        self.show_reward()
         return self.environment.physics.render(height=height, width=width, camera_id=self.camera_id)
+
+    def show_reward(self):
+        """With `visualize_reward`, colours the model by the current state's reward (what the
+        suite's `Task.after_step` does after each step when its visualize_reward is on)."""
+        if self.visualize_reward:
+            task = self.environment.task
+            task.visualize_reward = True
+            try:
+                task.after_step(self.environment.physics)
+            finally:
+                task.visualize_reward = False
 
     def tonic_get_state(self):
         physics = self.environment.physics
