@@ -2,6 +2,7 @@ after_training: null
 agent: tonic_trl.agents.PPO()
 before_training: null
 checkpoint: last
+device: null
 environment: tonic_trl.envs.Gym("Walker2d-v5")
 environment_name: Walker2d-v5
 header: null
@@ -12,7 +13,9 @@ resolved:
   agent: tonic_trl.agents.PPO()
   command: /work/main/.venv/bin/python -m tonic_trl.train --agent tonic_trl.agents.PPO()
     --environment tonic_trl.envs.Gym("Walker2d-v5") --trainer tonic_trl.Trainer(steps=500000,
-    show_progress=False) --seed 0 --name PPO --environment_name Walker2d-v5
+    show_progress=False, final_epoch=True) --seed 0 --name PPO --environment_name
+    Walker2d-v5
+  device: cpu
   environment: tonic_trl.envs.Gym("Walker2d-v5")
   environment_name: Walker2d-v5
   header: null
@@ -21,7 +24,7 @@ resolved:
   seed: 0
   sequential: 1
   test_environment: tonic_trl.envs.Gym("Walker2d-v5")
-  trainer: tonic_trl.Trainer(steps=500000, show_progress=False)
+  trainer: tonic_trl.Trainer(steps=500000, show_progress=False, final_epoch=True)
   versions:
     gymnasium: 1.4.0
     python: 3.11.7
@@ -32,4 +35,4 @@ resolved:
 seed: 0
 sequential: 1
 test_environment: null
-trainer: tonic_trl.Trainer(steps=500000, show_progress=False)
+trainer: tonic_trl.Trainer(steps=500000, show_progress=False, final_epoch=True)
