@@ -88,3 +88,44 @@ def test_tonics_own_builder_strips_the_time_limit_and_rescales():
     env.reset()
     observation, reward, done, info = env.step(np.array([1.0], np.float32))
     assert observation.shape == (3,) and not done
+
+
+@pytest.mark.skipif(not os.environ.get("TONIC_SOURCE"), reason="set TONIC_SOURCE to Tonic v0.3's source folder")
+def test_tonics_walker_falls_are_terminations_and_its_time_limit_a_reset_only():
+    """Through the adapter, Tonic's own Sequential sees Walker2d-v5's unhealthy falls as
+    terminations (no bootstrap) and its own episode limit as a reset without termination
+    (bootstrap), as with old gym (parity.md, PPO on Walker2d-v5)."""
+    tonic = tonic_v03.load(os.environ["TONIC_SOURCE"])
+    env = tonic.environments.distribute(lambda: tonic.environments.Gym("Walker2d-v5"))
+    assert env.max_episode_steps == 1000
+    env.initialize(seed=0)
+    env.start()
+    random = np.random.RandomState(0)
+    for _ in range(500):  # uniform actions: the walker falls within a few dozen steps
+        _, infos = env.step(random.uniform(-1, 1, (1, 6)).astype(np.float32))
+        if infos["resets"][0]:
+            break
+    assert infos["resets"][0] and infos["terminations"][0]  # a fall ends the episode as a termination
+    env = tonic.environments.distribute(lambda: tonic.environments.Gym("Walker2d-v5", max_episode_steps=3))
+    env.initialize(seed=0)
+    env.start()
+    flags = [env.step(np.zeros((1, 6), np.float32))[1] for _ in range(3)]
+    assert [bool(f["resets"][0]) for f in flags] == [False, False, True]
+    assert not any(f["terminations"][0] for f in flags)  # the limit is a reset, not a termination
+
+
+@pytest.mark.skipif(not os.environ.get("TONIC_SOURCE"), reason="set TONIC_SOURCE to Tonic v0.3's source folder")
+def test_tonics_torch_actors_see_raw_observations():
+    """Tonic v0.3's torch `models.Actor.initialize` passes the observation normalizer positionally
+    into its encoder's `action_space` argument, so every default torch actor gets no normalizer
+    while the critics get the shared MeanStd (tonic_trl normalizes both, as Tonic's TF backend
+    does). Pinned here because the parity runs depend on it (parity.md, PPO on Walker2d-v5)."""
+    tonic = tonic_v03.load(os.environ["TONIC_SOURCE"])
+    import tonic.torch  # noqa: F401
+    env = tonic.environments.Gym("Walker2d-v5")
+    for name in ("A2C", "PPO", "TRPO", "DDPG", "TD3", "D4PG"):
+        agent = getattr(tonic.torch.agents, name)()
+        agent.initialize(env.observation_space, env.action_space, seed=0)
+        assert agent.model.actor.encoder.observation_normalizer is None, name
+        assert agent.model.critic.encoder.observation_normalizer is agent.model.observation_normalizer, name
+        assert agent.model.observation_normalizer is not None, name
