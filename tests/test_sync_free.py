@@ -51,6 +51,14 @@ BOUNDARIES = {
 }
 
 
+@pytest.fixture(autouse=True)
+def cuda_policy_heads(monkeypatch):
+    """On CUDA the Gaussian head recomputes its scale each call: its kept copy, compared with
+    `torch.equal`, is for the CPU only (where that comparison waits for nothing)."""
+    from tonic_trl.models.heads import DetachedScaleGaussianPolicyHead
+    monkeypatch.setattr(DetachedScaleGaussianPolicyHead, "_keeps_scale", staticmethod(lambda log_scale: False))
+
+
 def _boundary(frames, what):
     for name, (path, function, ops) in BOUNDARIES.items():
         if (ops is None or what in ops) and any(

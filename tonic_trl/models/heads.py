@@ -81,12 +81,17 @@ class DetachedScaleGaussianPolicyHead(nn.Module):
     def scale(self):
         """The scale [action_size]."""
         log_scale = self.log_scale
-        if torch.is_grad_enabled() or not log_scale.is_cpu:
+        if not self._keeps_scale(log_scale):
             return self._scale(log_scale)
         kept = self.__dict__.get("_kept")  # (log_scale's values, their scale)
         if kept is None or kept[0].dtype != log_scale.dtype or not torch.equal(kept[0], log_scale):
             kept = self.__dict__["_kept"] = (log_scale.clone(), self._scale(log_scale))
         return kept[1]
+
+    @staticmethod
+    def _keeps_scale(log_scale):
+        """Whether the scale is kept (see the class): without gradient, on the CPU only."""
+        return not torch.is_grad_enabled() and log_scale.is_cpu
 
     def _scale(self, log_scale):
         return (functional.softplus(log_scale) + 1e-8).clamp(self.min_scale, self.max_scale)
