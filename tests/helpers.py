@@ -2,10 +2,12 @@
 
 import csv
 import os
+import sys
 
 import numpy as np
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 
@@ -73,3 +75,77 @@ def closing():
     for env in envs:
         if not env.is_closed:
             env.close()
+
+
+# Ops that make the host wait for the device (their result or output shape is read there).
+READING_OPS = {"aten._local_scalar_dense.default", "aten.nonzero.default", "aten.masked_select.default",
+               "aten.repeat_interleave.Tensor", "aten._unique2.default", "aten.unique_dim.default",
+               "aten.unique_consecutive.default", "aten.equal.default", "aten.is_nonzero.default",
+               "aten.allclose.default"}
+MASK_INDEXING_OPS = {"aten.index.Tensor", "aten.index_put_.default", "aten.index_put.default"}
+COPYING_METHODS = ("tolist", "numpy", "__array__", "cpu")
+
+# The reads that stay, at the update's boundaries (file, function in the stack, ops or None: any).
+BOUNDARIES = {
+    # TorchRL's GAE splits the segment at its done flags (once per segment, before the iterations).
+    "gae": ("torchrl/objectives/value/functional.py", "_fast_vec_gae", None),
+    # TorchRL's storage keeps its cursor as a Python int (once per collected batch).
+    "cursor": ("torchrl/data/replay_buffers/storages/base.py", "_set_last_cursor", None),
+    # TorchRL's writer reads the largest rewritten index (n-step returns, once per batch).
+    "write_at": ("torchrl/data/replay_buffers/writers/round_robin.py", "_update_storage_len_for_write_at", None),
+    # PPO(stop_on_device=True): how many iterations trained, once per segment after them.
+    "ppo_count": ("tonic_trl/agents/ppo.py", "_update_with_stop_on_device", {"aten.nonzero.default"}),
+}
+
+
+def _boundary(frames, what):
+    for name, (path, function, ops) in BOUNDARIES.items():
+        if (ops is None or what in ops) and any(
+                file.endswith(path) and code == function for file, code in frames):
+            return name
+    return None
+
+
+class HostReads(TorchDispatchMode):
+    """Records every host read made inside the context: `reads` lists (what, where) outside
+    the boundaries, `boundary` counts those at each boundary."""
+
+    def __init__(self):
+        super().__init__()
+        self.reads, self.boundary, self._originals = [], {}, {}
+
+    def _record(self, what):
+        frames, frame = [], sys._getframe(2)
+        while frame is not None:
+            frames.append((frame.f_code.co_filename.replace(os.sep, "/"), frame.f_code.co_name))
+            frame = frame.f_back
+        name = _boundary(frames, what)
+        if name is not None:
+            self.boundary[name] = self.boundary.get(name, 0) + 1
+            return
+        ours = [f"{file.rsplit('/', 1)[-1]}:{code}" for file, code in frames
+                if "/tonic_trl/" in file or "/tests/" in file]
+        self.reads.append((what, " <- ".join(ours[:4])))
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = str(func)
+        if name in READING_OPS or (name in MASK_INDEXING_OPS and any(
+                isinstance(index, torch.Tensor) and index.dtype in (torch.bool, torch.uint8)
+                for index in (args[1] if len(args) > 1 and isinstance(args[1], (list, tuple)) else ()))):
+            self._record(name)
+        return func(*args, **(kwargs or {}))
+
+    def __enter__(self):
+        for name in COPYING_METHODS:
+            original = self._originals[name] = getattr(torch.Tensor, name)
+
+            def patched(tensor, *arguments, _original=original, _name=name, **keywords):
+                self._record(f"Tensor.{_name}")
+                return _original(tensor, *arguments, **keywords)
+            setattr(torch.Tensor, name, patched)
+        return super().__enter__()
+
+    def __exit__(self, *exception):
+        for name, original in self._originals.items():
+            setattr(torch.Tensor, name, original)
+        return super().__exit__(*exception)

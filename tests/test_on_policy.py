@@ -21,7 +21,7 @@ from tonic_trl.envs import Gym, distribute
 from tonic_trl.replays import Segment
 from tonic_trl.train import main
 
-from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+from helpers import HostReads, assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 
 pytestmark = pytest.mark.usefixtures("in_tmp_path")
 
@@ -457,14 +457,10 @@ def test_ppo_without_early_stop_runs_80_actor_iterations():
     assert metrics["actor/iterations"] == 80 and not metrics["actor/stop"].any()
 
 
-def test_ppo_stop_on_device_equals_the_host_read_stop_without_reading_it(monkeypatch):
+def test_ppo_stop_on_device_equals_the_host_read_stop_without_reading_it():
     """PPO(stop_on_device=True) over two segments whose actor stops early: the same metrics,
-    weights, Adam state and generators as the host-read stop, and no bool()/item() of a tensor
-    while the iterations run (the host-read stop takes one per actor iteration)."""
-    reads = []
-    for name in ("__bool__", "item"):
-        original = getattr(torch.Tensor, name)
-        monkeypatch.setattr(torch.Tensor, name, lambda self, _original=original: reads.append(1) or _original(self))
+    weights, Adam state and generators as the host-read stop, and no host read while the
+    iterations run (the host-read stop takes one per actor iteration)."""
 
     def run(stop_on_device):
         agent = initialized(PPO(replay=Segment(size=64), actor_optimizer=optimizers.adam(1e-4),
@@ -472,9 +468,9 @@ def test_ppo_stop_on_device_equals_the_host_read_stop_without_reading_it(monkeyp
         update, counts, metrics = agent._update_actor_critic, [], []
 
         def counted():
-            reads.clear()
-            output = update()
-            counts.append(len(reads))
+            with HostReads() as reads:
+                output = update()
+            counts.append(len(reads.reads))
             return output
 
         agent._update_actor_critic = counted
