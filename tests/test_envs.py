@@ -700,3 +700,8 @@ def test_control_suite_reward_colours_at_render():
     before = plain.environment.physics.model.mat_rgba.copy()
     plain.show_reward()
     np.testing.assert_array_equal(plain.environment.physics.model.mat_rgba, before)
+    # Only the colouring runs at render time, not a task's own after-step bookkeeping.
+    counted = []
+    ours.environment.task.after_step = lambda physics: counted.append(physics)
+    ours.show_reward()
+    assert counted == []

@@ -123,13 +123,14 @@ class ControlSuiteEnv(gymnasium.Env):
         return self.environment.physics.render(height=height, width=width, camera_id=self.camera_id)
 
     def show_reward(self):
-        """With `visualize_reward`, colours the model by the current state's reward (what the
-        suite's `Task.after_step` does after each step when its visualize_reward is on)."""
+        """With `visualize_reward`, colours the model by the current state's reward. It runs
+        the suite's base `Task.after_step` (the colouring and nothing else), not the task's own
+        `after_step`, whose other bookkeeping, if a task adds some, must not run per frame."""
         if self.visualize_reward:
             task = self.environment.task
             task.visualize_reward = True
             try:
-                task.after_step(self.environment.physics)
+                _import_suite().base.Task.after_step(task, self.environment.physics)
             finally:
                 task.visualize_reward = False
 
