@@ -67,17 +67,17 @@ def command(arguments, seed):
     return [sys.executable, "-m", "tonic_trl.train", *arguments, "--seed", str(seed)]
 
 
-SB3_EXPERIMENTS = ("cheetah-sb3", "cheetah-sb3-matched")
+# SB3's experiments: their default seeds, and whether SB3 is matched to Tonic's SAC.
+SB3_EXPERIMENTS = {"cheetah-sb3": ((0,), False), "cheetah-sb3-matched": ((0, 1, 2, 3, 4), True)}
 
 
 def run(root, experiment, seeds=None):
     os.makedirs(root, exist_ok=True)
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    if experiment == "cheetah-sb3":
-        return run_sb3(root, seed=0, steps=100000, epoch_steps=10000)
-    if experiment == "cheetah-sb3-matched":
-        for seed in (0, 1, 2, 3, 4) if seeds is None else seeds:
-            run_sb3(root, seed, steps=100000, epoch_steps=10000, matched=True)
+    if experiment in SB3_EXPERIMENTS:
+        default_seeds, matched = SB3_EXPERIMENTS[experiment]
+        for seed in default_seeds if seeds is None else seeds:
+            run_sb3(root, seed, steps=100000, epoch_steps=10000, matched=matched)
         return None
     for env_name, agent, seed, arguments, _ in EXPERIMENTS[experiment]:
         if seeds is not None and seed not in seeds:
