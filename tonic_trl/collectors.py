@@ -7,6 +7,9 @@ step kept, the next root as the new carrier, then one stack into the collector's
 preallocated batch. It leaves out the per-step checks of the cases that are off, and runs
 the steps under `torch.inference_mode()` instead of `no_grad` (torch ops on small tensors
 cost less there; the batch is stacked outside it, so the batch holds normal tensors).
+A policy with a `rollout_call()` (tonic_trl's actors, and the trainer's check around them)
+gives a function equivalent to calling it for this rollout, which skips nn.Module's call
+machinery on the acting path (`models.direct`); any other policy is called as a module.
 Python's cyclic garbage collector is paused during the steps: the collector keeps every
 step's TensorDicts alive until the stack, so the collections it triggers rescan them (and
 every few batches the whole heap) without finding garbage; a rollout leaves no cycles, and
@@ -38,6 +41,9 @@ class LeanCollector(Collector):
         if not self._lean():
             return super().rollout()
         policy, step_and_maybe_reset = self._wrapped_policy, self.env.step_and_maybe_reset
+        lean_policy = getattr(policy, "rollout_call", None)  # an equivalent function for this rollout
+        if lean_policy is not None:
+            policy = lean_policy()
         output_keys, clear_device = self._policy_output_keys, self._carrier_has_no_device
         carrier, steps = self._carrier, []
         collecting = gc.isenabled()

@@ -12,6 +12,7 @@ from tonic_trl import checkpoint, devices, seeding
 from tonic_trl.collectors import LeanCollector
 from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
+from tonic_trl.models import direct
 
 
 class TrainingError(Exception):
@@ -29,7 +30,18 @@ class _FiniteActions(TensorDictModuleBase):
         self.active = True
 
     def forward(self, tensordict):
-        tensordict = self.policy(tensordict)
+        return self._checked(self.policy(tensordict))
+
+    def rollout_call(self):
+        """A function equivalent to calling this module, for one rollout: the policy's own
+        `rollout_call()` where it has one (see `LeanCollector`), then the check."""
+        inner = getattr(self.policy, "rollout_call", None)
+        if inner is None or not direct.callable_directly(self):
+            return self
+        policy = inner()
+        return lambda tensordict: self._checked(policy(tensordict))
+
+    def _checked(self, tensordict):
         if self.active and not _all_finite(tensordict.get("action")):
             raise FloatingPointError(f"non-finite value in '{self.key}'")
         return tensordict

@@ -6,6 +6,7 @@ networks, benchmark/results/interop.md); the losses read them through `get_dist`
 module, as they read any TorchRL actor.
 """
 
+import functools
 import math
 
 import torch
@@ -15,6 +16,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import ProbabilisticActor
 
 from tonic_trl import devices, seeding
+from tonic_trl.models import direct
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -167,13 +169,25 @@ class GaussianActor(SamplingActor):
         return self.distribution_class(*self.parameters_of(tensordict))
 
     def forward(self, tensordict, *args, **kwargs):
+        return self._act(tensordict, self._parts()[0])
+
+    def rollout_call(self):
+        """A function equivalent to calling the actor, for one rollout (the collector asks for
+        one at its start): the network called directly (`models.direct`), or the actor itself
+        where it has hooks."""
+        if not direct.callable_directly(self):
+            return self
+        return functools.partial(self._act, network=direct.direct(self.network))
+
+    def _act(self, tensordict, network):
         if torch.is_grad_enabled():  # (the collector already runs without grad: no context to enter)
             with torch.no_grad():
-                return self.forward(tensordict, *args, **kwargs)
-        loc, scale = self.parameters_of(tensordict)
+                return self._act(tensordict, network)
+        _, keys, distribution_class = self._parts()
+        loc, scale = network(*(tensordict.get(key) for key in keys))
         if exploration_type() == ExplorationType.RANDOM:
             loc = loc + scale * torch.randn(loc.shape, generator=self.generator, device=loc.device)
-        tensordict.set(self.action_key, torch.tanh(loc) if self._parts()[2] is TanhNormal else loc)
+        tensordict.set(self.action_key, torch.tanh(loc) if distribution_class is TanhNormal else loc)
         return tensordict
 
 

@@ -1,0 +1,159 @@
+"""models.direct: our networks called directly give the module calls' values bit for bit,
+and every module with hooks (or any module under global hooks) is still called as a module;
+the actors' and the trainer's `rollout_call` built on it."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import ProbabilisticActor, TanhNormal
+
+from tonic_trl import agents, models, normalizers
+from tonic_trl.models import direct
+from tonic_trl.trainer import _FiniteActions
+
+
+def _normalizer(size):
+    normalizer = normalizers.MeanStd(shape=size)
+    normalizer.record(torch.randn(50, size) * 3 + 1)
+    normalizer.update()  # statistics away from the identity
+    return normalizer
+
+
+def _networks():
+    torch.manual_seed(0)
+    normalizer = _normalizer(5)
+    return {
+        "gaussian": models.Network(models.ObservationEncoder(normalizer), models.MLP(5, (8, 8), nn.Tanh),
+                                   models.DetachedScaleGaussianPolicyHead(8, 2)),
+        "relu value, no normalizer": models.Network(models.ObservationEncoder(), models.MLP(5, (8, 8), nn.ReLU),
+                                                    models.ValueHead(8)),
+        "squashed gaussian": models.Network(models.ObservationEncoder(normalizer), models.MLP(5, (8,), nn.ReLU),
+                                            models.GaussianPolicyHead(8, 2, loc_activation=None)),
+        "clipped normalizer": models.Network(models.ObservationEncoder(normalizers.MeanStd(clip=0.5, shape=5)),
+                                             models.MLP(5, (8,), nn.ELU), models.ValueHead(8)),
+    }
+
+
+def _equal(a, b):
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a.dtype == b.dtype and torch.equal(a, b)
+
+
+@pytest.mark.parametrize("name", list(_networks()))
+@pytest.mark.parametrize("grad", [False, True])
+def test_direct_call_equals_module_call(name, grad):
+    network = _networks()[name]
+    observations = torch.randn(7, 5) * 4
+    with torch.set_grad_enabled(grad):
+        assert _equal(direct.direct(network)(observations), network(observations))
+
+
+def test_a_dict_observation_encoder_and_an_action_encoder_are_called_as_modules():
+    torch.manual_seed(0)
+    per_key = normalizers.mean_std({"a": 2, "b": 3})
+    dict_network = models.Network(models.ObservationEncoder(per_key), models.MLP(5, (4,), nn.Tanh),
+                                  models.ValueHead(4))
+    observation = TensorDict({"a": torch.randn(6, 2), "b": torch.randn(6, 3)}, batch_size=[6])
+    assert _equal(direct.direct(dict_network)(observation), dict_network(observation))
+    critic = models.Network(models.ObservationActionEncoder(_normalizer(5)), models.MLP(7, (4,), nn.Tanh),
+                            models.ValueHead(4))
+    inputs = torch.randn(6, 5), torch.randn(6, 2)
+    assert _equal(direct.direct(critic)(*inputs), critic(*inputs))
+
+
+def _counting_hook(calls):
+    def hook(module, inputs, output):
+        calls.append(type(module).__name__)
+    return hook
+
+
+@pytest.mark.parametrize("where", ["linear", "tanh", "torso", "head", "network", "normalizer"])
+def test_a_module_with_a_hook_is_called_as_a_module(where):
+    network = _networks()["gaussian"]
+    module = {"linear": network.torso[0], "tanh": network.torso[1], "torso": network.torso,
+              "head": network.head, "network": network, "normalizer": network.encoder.normalizer}[where]
+    calls = []
+    handle = module.register_forward_hook(_counting_hook(calls))
+    observations = torch.randn(3, 5)
+    expected = network(observations)
+    assert len(calls) == 1
+    assert _equal(direct.direct(network)(observations), expected)
+    assert len(calls) == 2  # the hook ran in the direct call too
+    handle.remove()
+    direct.direct(network)(observations)
+    assert len(calls) == 2  # gone with the hook: that module is called directly again
+
+
+def test_global_hooks_keep_every_module_call():
+    network = _networks()["gaussian"]
+    calls = []
+    handle = nn.modules.module.register_module_forward_hook(_counting_hook(calls))
+    try:
+        direct.direct(network)(torch.randn(3, 5))
+    finally:
+        handle.remove()
+    assert calls.count("Linear") == 3 and calls.count("Tanh") == 2 and "Network" in calls
+
+
+def test_instance_forward_is_respected():
+    network = _networks()["relu value, no normalizer"]
+    calls = []
+    network.torso[0].forward = lambda x: calls.append(x) or torch.zeros(x.shape[0], 8)
+    observations = torch.randn(3, 5)
+    assert _equal(direct.direct(network)(observations), network(observations))
+    assert len(calls) == 2  # the instance's forward ran in both calls
+
+
+def _td(batch=4, size=17):
+    return TensorDict({"observation": torch.randn(batch, size) * 2}, batch_size=[batch])
+
+
+@pytest.mark.parametrize("exploration", [ExplorationType.RANDOM, ExplorationType.DETERMINISTIC])
+@pytest.mark.parametrize("agent_class", [agents.PPO, agents.SAC])
+def test_actor_rollout_call_equals_the_actor(agent_class, exploration):
+    observation_spec = Composite(observation=Unbounded((17,)))
+    action_spec = Bounded(-1.0, 1.0, (6,))
+    one, two = agent_class(), agent_class()
+    one.initialize(observation_spec, action_spec, seed=3)
+    two.initialize(observation_spec, action_spec, seed=3)
+    actor = two.model.actor  # (SAC acts through an exploration module around it)
+    rollout_call = actor.rollout_call()
+    assert rollout_call is not actor
+    with set_exploration_type(exploration), torch.inference_mode():
+        for _ in range(3):
+            inputs = _td()
+            expected = one.model.actor(inputs.clone())["action"]
+            assert torch.equal(rollout_call(inputs.clone())["action"], expected)
+    assert torch.equal(one.model.actor.generator.get_state(), actor.generator.get_state())
+    # With gradient, it runs without, as the actor does.
+    assert not rollout_call(_td())["action"].requires_grad
+
+
+def test_actor_with_a_hook_is_its_own_rollout_call():
+    agent = agents.PPO()
+    agent.initialize(Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,)), seed=0)
+    agent.policy.register_forward_hook(lambda module, inputs, output: None)
+    assert agent.policy.rollout_call() is agent.policy
+
+
+def test_finite_actions_rollout_call_checks_and_falls_back():
+    agent = agents.PPO()
+    agent.initialize(Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,)), seed=0)
+    checked = _FiniteActions(agent.policy, "action")
+    rollout_call = checked.rollout_call()
+    assert rollout_call is not checked
+    with torch.inference_mode():
+        assert torch.isfinite(rollout_call(_td())["action"]).all()
+        with pytest.raises(FloatingPointError, match="non-finite value in 'action'"):
+            rollout_call(_td().apply(lambda x: x * float("nan")))
+    # A stock TorchRL actor has no rollout_call: the wrapper is called as a module.
+    stock = ProbabilisticActor(TensorDictModule(nn.Sequential(nn.Linear(17, 12), NormalParamExtractor()),
+                                                in_keys=["observation"], out_keys=["loc", "scale"]),
+                               in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal)
+    wrapper = _FiniteActions(stock, "action")
+    assert wrapper.rollout_call() is wrapper
