@@ -88,3 +88,51 @@ def test_garbage_collector_state_restored(enabled, monkeypatch):
         assert states and all(state == enabled for state in states)
     finally:
         gc.enable()
+
+
+def test_lean_rollouts_stack_entry_by_entry(monkeypatch):
+    from tonic_trl import collectors
+    results = []
+    original = collectors.stack_into
+
+    def stack_into(*args):
+        results.append(original(*args))
+        return results[-1]
+
+    monkeypatch.setattr(collectors, "stack_into", stack_into)
+    _batches(LeanCollector, tonic_trl.agents.PPO, lambda: Gym("Pendulum-v1", max_episode_steps=15), 2, 20)
+    assert len(results) == 4 and all(results)  # both batches (and their "next") stacked entry by entry
+
+
+def _step_tensordicts(count=5):
+    from tensordict import TensorDict
+    return [TensorDict({"observation": torch.randn(2, 3), "action": torch.randn(2, 1),
+                        "next": TensorDict({"observation": torch.randn(2, 3), "reward": torch.randn(2, 1)},
+                                           batch_size=[2])}, batch_size=[2]) for _ in range(count)]
+
+
+@pytest.mark.parametrize("dim", [0, 1])
+def test_stack_into_equals_torch_stack(dim):
+    from tonic_trl.collectors import stack_into
+    steps = _step_tensordicts()
+    expected = torch.stack(steps, dim)
+    out = expected.clone().zero_()
+    assert stack_into(steps, dim, out)
+    assert all(torch.equal(out.get(key), expected.get(key)) for key in expected.keys(True, True))
+
+
+@pytest.mark.parametrize("change", ["missing key", "key order", "nested key", "lazy stack"])
+def test_stack_into_refuses_other_layouts(change):
+    from tensordict import LazyStackedTensorDict
+    from tonic_trl.collectors import stack_into
+    steps = _step_tensordicts()
+    out = torch.stack(steps, 0).clone()
+    if change == "missing key":
+        del steps[2]["action"]
+    elif change == "key order":
+        steps[3] = steps[3].select("action", "observation", "next")
+    elif change == "nested key":
+        steps[1]["next"].rename_key_("reward", "other")
+    else:
+        steps[0] = LazyStackedTensorDict(*steps[0].unbind(0))
+    assert not stack_into(steps, 0, out)

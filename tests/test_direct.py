@@ -72,11 +72,12 @@ def _counting_hook(calls):
     return hook
 
 
-@pytest.mark.parametrize("where", ["linear", "tanh", "torso", "head", "network", "normalizer"])
+@pytest.mark.parametrize("where", ["linear", "tanh", "torso", "head", "head linear", "network", "normalizer"])
 def test_a_module_with_a_hook_is_called_as_a_module(where):
     network = _networks()["gaussian"]
     module = {"linear": network.torso[0], "tanh": network.torso[1], "torso": network.torso,
-              "head": network.head, "network": network, "normalizer": network.encoder.normalizer}[where]
+              "head": network.head, "head linear": network.head.loc_layer, "network": network,
+              "normalizer": network.encoder.normalizer}[where]
     calls = []
     handle = module.register_forward_hook(_counting_hook(calls))
     observations = torch.randn(3, 5)

@@ -21,6 +21,7 @@ Timings: benchmark/results/speed_ppo.md.
 import gc
 
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs.utils import set_exploration_type
 
@@ -69,9 +70,34 @@ class LeanCollector(Collector):
             if collecting:
                 gc.enable()
         batch = self._final_rollout
-        try:
-            torch.stack(steps, batch.ndim - 1, out=batch)
-        except RuntimeError:
-            with batch.unlock_():
+        if not stack_into(steps, batch.ndim - 1, batch):
+            try:
                 torch.stack(steps, batch.ndim - 1, out=batch)
+            except RuntimeError:
+                with batch.unlock_():
+                    torch.stack(steps, batch.ndim - 1, out=batch)
         return self._maybe_set_truncated(batch)
+
+
+def stack_into(tensordicts, dim, out):
+    """torch.stack(tensordicts, dim, out=out), one torch.stack per entry of `out`, for plain
+    TensorDicts that all hold their keys in one order, the keys of `out` (checked at every
+    level; TensorDict's own stack spends more on its per-step key checks than on the copies).
+    Returns False, possibly after writing some entries, where that does not hold: the caller
+    then runs torch.stack, which writes them all."""
+    keys = tuple(tensordicts[0].keys()) if tensordicts else ()
+    if not keys or set(keys) != set(out.keys()):
+        return False
+    for tensordict in tensordicts:
+        if type(tensordict) is not TensorDict or tuple(tensordict.keys()) != keys:
+            return False
+    for key, values in zip(keys, zip(*[tensordict.values() for tensordict in tensordicts])):
+        target = out.get(key)
+        if type(target) is TensorDict:
+            if not stack_into(values, dim, target):
+                return False
+        elif isinstance(target, torch.Tensor) and all(isinstance(value, torch.Tensor) for value in values):
+            torch.stack(values, dim, out=target)
+        else:
+            return False
+    return True

@@ -5,8 +5,9 @@ nn.Module call (hook checks, two Python frames, the attribute lookups of the wei
 about as much as the arithmetic it wraps (benchmark/results/speed_ppo.md). `direct(network)`
 gives a function equivalent to `network(*inputs)` that runs the same torch calls in the
 same order: the containers whose forward is known (`Network`, a plain `ObservationEncoder`,
-`nn.Sequential`) are flattened, `nn.Linear` / `nn.Tanh` / `nn.ReLU` become the functional
-call their forward makes, and any other module is called through its own forward.
+`nn.Sequential`, the on-policy Gaussian head's loc layer) are flattened, `nn.Linear` /
+`nn.Tanh` / `nn.ReLU` become the functional call their forward makes, and any other module
+is called through its own forward.
 
 Skipping a module's `__call__` is exact only while it has no hooks (and is not compiled,
 traced or given an instance-level forward): a module that has any is called as a module,
@@ -25,6 +26,7 @@ from torch import nn
 from torch.nn import functional
 from torch.nn.modules import module as torch_module
 
+from tonic_trl.models.heads import DetachedScaleGaussianPolicyHead
 from tonic_trl.models.networks import Network, ObservationEncoder
 
 
@@ -72,6 +74,8 @@ def _steps(module):
         return [_identity] if module.normalizer is None else _steps(module.normalizer)
     if kind is nn.Sequential:
         return [step for layer in module for step in _steps(layer)] if len(module) else [module]
+    if kind is DetachedScaleGaussianPolicyHead:
+        return _steps(module.loc_layer) + [torch.tanh, module.with_scale]
     if kind is nn.Linear:
         return [functools.partial(functional.linear, weight=module.weight, bias=module.bias)]
     if kind is nn.Tanh:

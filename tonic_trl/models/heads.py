@@ -75,7 +75,10 @@ class DetachedScaleGaussianPolicyHead(nn.Module):
         self.min_scale, self.max_scale = min_scale, max_scale
 
     def forward(self, features):
-        loc = torch.tanh(self.loc_layer(features))
+        return self.with_scale(torch.tanh(self.loc_layer(features)))
+
+    def with_scale(self, loc):
+        """(loc, the scale expanded to loc's shape): the outputs for a loc."""
         return loc, self.scale().expand_as(loc)
 
     def scale(self):
