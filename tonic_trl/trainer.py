@@ -180,12 +180,14 @@ class Trainer:
         self.steps += steps
         self.steps_in_epoch += steps
         self.steps_since_save += steps
-        actions = batch.get("action")  # finite: _FiniteActions checked each step's
-        if actions.dim() == batch.dim():  # discrete actions: one index per step
-            actions = actions[..., None]
-        time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
-        for step_actions in time_major.numpy():  # one store per env step, as Tonic counts /size
-            self._store("train/action", step_actions, stats=True)
+        if self.logger is not None:  # (the action statistics are the log's alone)
+            actions = batch.get("action")  # finite: _FiniteActions checked each step's
+            if actions.dim() == batch.dim():  # discrete actions: one index per step
+                actions = actions[..., None]
+            time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
+            # One store per env step, as Tonic counts /size; float64 rows, which the logger keeps as they are.
+            for step_actions in time_major.numpy().astype(np.float64):
+                self._store("train/action", step_actions, stats=True)
         rewards = batch.get(("next", "reward")).reshape(self.workers, -1).numpy().astype(np.float64)
         dones = batch.get(("next", "done")).reshape(self.workers, -1).numpy()
         for worker in range(self.workers):

@@ -6,10 +6,11 @@
 - `ObservationKeys`: gathers a TorchRL env's root observation entries into one dict observation.
 
 They work on any TorchRL env, batched or not, with partial resets ("_reset").
-On CPU tensors their arithmetic runs in numpy on the tensors' memory, because a torch
+On CPU tensors Timeouts' arithmetic runs in numpy on the tensors' memory, because a torch
 call on a tensor of a few numbers costs several times a numpy one, a cost paid at every
-env step (benchmark/results/env_speed.md). Elsewhere (an accelerator, a tensor that
-requires grad) the same formulas run in torch.
+env step (benchmark/results/env_speed.md); ActionRescale's clamp is the exception (torch's
+costs less than numpy's clip). Elsewhere (an accelerator, a tensor that requires grad) the
+same formulas run in torch.
 """
 
 import torch
@@ -47,16 +48,17 @@ class ActionRescale(Transform):
             raise ValueError("ActionRescale needs finite action bounds (use scaled_actions=False)")
         unit = bool((low == -1).all() and (high == 1).all())
         scale, offset = (high - low) / 2, (high + low) / 2
-        self.__dict__["_affine_cache"] = (scale, offset, unit, scale.numpy(), offset.numpy())
+        self.__dict__["_affine_cache"] = (scale, offset, unit)
 
     def _inv_apply_transform(self, action):
-        scale, offset, unit, scale_array, offset_array = self._affine()
-        array = numpy_view(action) if action.dtype == scale.dtype else None
-        if array is not None:
-            clipped = array.clip(-1.0, 1.0)
-            return torch.from_numpy(clipped if unit else clipped * scale_array + offset_array)
+        # In torch also on the CPU: torch's clamp costs less than numpy's clip (unlike Timeouts' ops).
+        scale, offset, unit = self._affine()
         clipped = action.clamp(-1.0, 1.0)
-        return clipped if unit else clipped * scale.to(action.device) + offset.to(action.device)
+        if unit:
+            return clipped
+        if scale.device != action.device:
+            scale, offset = scale.to(action.device), offset.to(action.device)
+        return clipped * scale + offset
 
     def _inv_call(self, tensordict):
         key = self.__dict__.get("_key") or self.__dict__.setdefault("_key", self.in_keys_inv[0])
@@ -115,7 +117,11 @@ class Timeouts(StepCounter):
         truncated = get_entry(next_tensordict, "truncated")
         truncated_array = numpy_view(truncated) if array is not None else None
         if truncated_array is not None:
-            if not (array.max() >= self.max_steps or truncated_array.any()):
+            if array.size == 1:  # one env: Python scalars (a numpy reduction costs more)
+                usual = array.item() < self.max_steps and not truncated_array.item()
+            else:
+                usual = not (array.max() >= self.max_steps or truncated_array.any())
+            if usual:
                 return next_tensordict  # the usual step: no flag to change
         elif not ((count >= self.max_steps) | truncated).any():
             return next_tensordict

@@ -166,7 +166,7 @@ class GaussianActor(SamplingActor):
         return GaussianActor(self.network, self.distribution_class, seed, self.observation_keys, [self.action_key])
 
     def get_dist(self, tensordict, *args, **kwargs):
-        return self.distribution_class(*self.parameters_of(tensordict))
+        return self._parts()[2](*self.parameters_of(tensordict))
 
     def forward(self, tensordict, *args, **kwargs):
         return self._act(tensordict, self._parts()[0])
