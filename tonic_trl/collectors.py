@@ -4,9 +4,10 @@ On the path the trainer uses (policy and env on one device, no replay buffer, no
 trajectory ids, no random frames, no compiled policy, no interruptor), `rollout` runs
 the same steps as TorchRL's: the policy on the carrier, `env.step_and_maybe_reset`, the
 step kept, the next root as the new carrier, then one stack into the collector's
-preallocated batch. It leaves out the per-step checks of the cases that are off, and runs
-the steps under `torch.inference_mode()` instead of `no_grad` (torch ops on small tensors
-cost less there; the batch is stacked outside it, so the batch holds normal tensors).
+preallocated batch (entry by entry, `stack_into`, where the steps' layout allows). It
+leaves out the per-step checks of the cases that are off, and runs the steps under
+`torch.inference_mode()` instead of `no_grad` (torch ops on small tensors cost less there;
+the batch is stacked outside it, so the batch holds normal tensors).
 A policy with a `rollout_call()` (tonic_trl's actors, and the trainer's check around them)
 gives a function equivalent to calling it for this rollout, which skips nn.Module's call
 machinery on the acting path (`models.direct`); any other policy is called as a module.

@@ -13,7 +13,7 @@ Skipping a module's `__call__` is exact only while it has no hooks (and is not c
 traced or given an instance-level forward): a module that has any is called as a module,
 and so is everything while global module hooks exist. The function reads the modules as
 they are when it is built (hooks, parts, parameter objects), so it is built again for each
-rollout (`SamplingActor.rollout_call`): a hook added between rollouts takes effect at the
+rollout (`GaussianActor.rollout_call`): a hook added between rollouts takes effect at the
 next one. The hook checks read torch's private hook registries (`_forward_hooks`, ...):
 this module is the one place that does; tests/test_direct.py checks the equivalence and
 the fallbacks.
