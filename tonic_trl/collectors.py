@@ -4,9 +4,13 @@ On the path the trainer uses (policy and env on one device, no replay buffer, no
 trajectory ids, no random frames, no compiled policy, no interruptor), `rollout` runs
 the same steps as TorchRL's: the policy on the carrier, `env.step_and_maybe_reset`, the
 step kept, the next root as the new carrier, then one stack into the collector's
-preallocated batch. It leaves out the per-step checks of the cases that are off, and runs
-the steps under `torch.inference_mode()` instead of `no_grad` (torch ops on small tensors
-cost less there; the batch is stacked outside it, so the batch holds normal tensors).
+preallocated batch (entry by entry, `stack_into`, where the steps' layout allows). It
+leaves out the per-step checks of the cases that are off, and runs the steps under
+`torch.inference_mode()` instead of `no_grad` (torch ops on small tensors cost less there;
+the batch is stacked outside it, so the batch holds normal tensors).
+A policy with a `rollout_call()` (tonic_trl's actors, and the trainer's check around them)
+gives a function equivalent to calling it for this rollout, which skips nn.Module's call
+machinery on the acting path (`models.direct`); any other policy is called as a module.
 Python's cyclic garbage collector is paused during the steps: the collector keeps every
 step's TensorDicts alive until the stack, so the collections it triggers rescan them (and
 every few batches the whole heap) without finding garbage; a rollout leaves no cycles, and
@@ -18,6 +22,7 @@ Timings: benchmark/results/speed_ppo.md.
 import gc
 
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs.utils import set_exploration_type
 
@@ -38,6 +43,9 @@ class LeanCollector(Collector):
         if not self._lean():
             return super().rollout()
         policy, step_and_maybe_reset = self._wrapped_policy, self.env.step_and_maybe_reset
+        lean_policy = getattr(policy, "rollout_call", None)  # an equivalent function for this rollout
+        if lean_policy is not None:
+            policy = lean_policy()
         output_keys, clear_device = self._policy_output_keys, self._carrier_has_no_device
         carrier, steps = self._carrier, []
         collecting = gc.isenabled()
@@ -63,9 +71,34 @@ class LeanCollector(Collector):
             if collecting:
                 gc.enable()
         batch = self._final_rollout
-        try:
-            torch.stack(steps, batch.ndim - 1, out=batch)
-        except RuntimeError:
-            with batch.unlock_():
+        if not stack_into(steps, batch.ndim - 1, batch):
+            try:
                 torch.stack(steps, batch.ndim - 1, out=batch)
+            except RuntimeError:
+                with batch.unlock_():
+                    torch.stack(steps, batch.ndim - 1, out=batch)
         return self._maybe_set_truncated(batch)
+
+
+def stack_into(tensordicts, dim, out):
+    """torch.stack(tensordicts, dim, out=out), one torch.stack per entry of `out`, for plain
+    TensorDicts that all hold their keys in one order, the keys of `out` (checked at every
+    level; TensorDict's own stack spends more on its per-step key checks than on the copies).
+    Returns False, possibly after writing some entries, where that does not hold: the caller
+    then runs torch.stack, which writes them all."""
+    keys = tuple(tensordicts[0].keys()) if tensordicts else ()
+    if not keys or set(keys) != set(out.keys()):
+        return False
+    for tensordict in tensordicts:
+        if type(tensordict) is not TensorDict or tuple(tensordict.keys()) != keys:
+            return False
+    for key, values in zip(keys, zip(*[tensordict.values() for tensordict in tensordicts])):
+        target = out.get(key)
+        if type(target) is TensorDict:
+            if not stack_into(values, dim, target):
+                return False
+        elif isinstance(target, torch.Tensor) and all(isinstance(value, torch.Tensor) for value in values):
+            torch.stack(values, dim, out=target)
+        else:
+            return False
+    return True

@@ -12,6 +12,7 @@ from tonic_trl import checkpoint, devices, seeding
 from tonic_trl.collectors import LeanCollector
 from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
+from tonic_trl.models import direct
 
 
 class TrainingError(Exception):
@@ -29,7 +30,18 @@ class _FiniteActions(TensorDictModuleBase):
         self.active = True
 
     def forward(self, tensordict):
-        tensordict = self.policy(tensordict)
+        return self._checked(self.policy(tensordict))
+
+    def rollout_call(self):
+        """A function equivalent to calling this module, for one rollout: the policy's own
+        `rollout_call()` where it has one (see `LeanCollector`), then the check."""
+        inner = getattr(self.policy, "rollout_call", None)
+        if inner is None or not direct.callable_directly(self):
+            return self
+        policy = inner()
+        return lambda tensordict: self._checked(policy(tensordict))
+
+    def _checked(self, tensordict):
         if self.active and not _all_finite(tensordict.get("action")):
             raise FloatingPointError(f"non-finite value in '{self.key}'")
         return tensordict
@@ -168,12 +180,14 @@ class Trainer:
         self.steps += steps
         self.steps_in_epoch += steps
         self.steps_since_save += steps
-        actions = batch.get("action")  # finite: _FiniteActions checked each step's
-        if actions.dim() == batch.dim():  # discrete actions: one index per step
-            actions = actions[..., None]
-        time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
-        for step_actions in time_major.numpy():  # one store per env step, as Tonic counts /size
-            self._store("train/action", step_actions, stats=True)
+        if self.logger is not None:  # (the action statistics are the log's alone)
+            actions = batch.get("action")  # finite: _FiniteActions checked each step's
+            if actions.dim() == batch.dim():  # discrete actions: one index per step
+                actions = actions[..., None]
+            time_major = actions.reshape(self.workers, -1, actions.shape[-1]).transpose(0, 1)
+            # One store per env step, as Tonic counts /size; float64 rows, which the logger keeps as they are.
+            for step_actions in time_major.numpy().astype(np.float64):
+                self._store("train/action", step_actions, stats=True)
         rewards = batch.get(("next", "reward")).reshape(self.workers, -1).numpy().astype(np.float64)
         dones = batch.get(("next", "done")).reshape(self.workers, -1).numpy()
         for worker in range(self.workers):
