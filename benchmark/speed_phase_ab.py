@@ -1,4 +1,4 @@
-"""Update phases of two checkouts in one process (SAC or TD3): the fairest A/B on a shared host.
+"""Update phases of two checkouts in one process (SAC, TD3 or DDPG): the fairest A/B on a shared host.
 
     nice -n 10 python -m benchmark.speed_phase_ab --other /tmp/13528e5 --algorithm sac --hidden 8 --batch 32 --rounds 30
     nice -n 10 python -m benchmark.speed_phase_ab --other /tmp/13528e5 --algorithm sac --rounds 12
@@ -72,7 +72,7 @@ def build(package, algorithm, hidden, batch_size, critics="stacked"):
                 raise SystemExit("--critics/--other-critics list: SAC only")
             default_model = importlib.import_module(f"{package}.agents.sac").default_model
             options["model"] = lambda *sizes: list_critics(default_model(*sizes))
-        agent = {"sac": agents.SAC, "td3": agents.TD3}[algorithm](replay=replay, **options)
+        agent = {"sac": agents.SAC, "td3": agents.TD3, "ddpg": agents.DDPG}[algorithm](replay=replay, **options)
         agent.initialize(Composite(observation=Unbounded(shape=(OBSERVATION_SIZE,))),
                          Bounded(-1, 1, shape=(ACTION_SIZE,)), seed=0)
     finally:
@@ -96,7 +96,7 @@ def main():
                         help="the checkout to compare with (default: this one)")
     parser.add_argument("--critics", choices=("stacked", "list"), default="stacked")
     parser.add_argument("--other-critics", choices=("stacked", "list"), default="stacked")
-    parser.add_argument("--algorithm", choices=("sac", "td3"), default="sac")
+    parser.add_argument("--algorithm", choices=("sac", "td3", "ddpg"), default="sac")
     parser.add_argument("--rounds", type=int, default=12)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--hidden", type=int, default=256)

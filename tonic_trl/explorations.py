@@ -44,8 +44,10 @@ class NoActionNoise(TensorDictModuleBase):
         self.steps = 0
         return self
 
-    @torch.no_grad()
     def forward(self, tensordict):
+        if torch.is_grad_enabled():  # (the collector runs without grad already: no context to enter per step)
+            with torch.no_grad():
+                return self.forward(tensordict)
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return self.policy(tensordict)
         steps, self.steps = self.steps, self.steps + tensordict.numel()

@@ -19,6 +19,10 @@ window, so start-up and the first update phases are left out.
 - MPO: the first update at 1,000; window 2000-3000 (it samples its policy from
   step 0, so there is no uniform phase to skip).
 
+With `--other CHECKOUT` each round also runs tonic_trl from that checkout (its folder on
+PYTHONPATH) after ours, and reports ours/other per round: a paired A/B of two versions of
+tonic_trl next to Tonic; `--skip-tonic` leaves Tonic out of the rounds.
+
 Both libraries also log the process's CPU time per epoch (`train/cpu_seconds`, through
 a `--before_training` snippet that only observes the logger), so each run gives env steps
 per wall-clock second and per CPU second over the window. Prints one line per run and,
@@ -97,12 +101,15 @@ def window_speed(log_path, start, end):
                  for key in ("train/seconds", "train/cpu_seconds"))
 
 
-def run(library, agent, source, work):
-    folder = os.path.join(work, library)
+def run(library, agent, source, work, checkout=None):
+    """One run of `library` ("tonic" or "ours"); with `checkout`, tonic_trl from that folder."""
+    folder = os.path.join(work, library if checkout is None else "other")
     name = f"Tonic-{agent}" if library == "tonic" else agent
     shutil.rmtree(os.path.join(folder, ENVIRONMENT, name), ignore_errors=True)
     os.makedirs(folder, exist_ok=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    if checkout is not None:
+        env["PYTHONPATH"] = os.pathsep.join([os.path.abspath(checkout), *filter(None, [env.get("PYTHONPATH")])])
     with open(os.path.join(folder, f"{agent}.out"), "w") as output:
         subprocess.run(commands(library, agent, source), cwd=folder, env=env, stdout=output,
                        stderr=subprocess.STDOUT, check=True)
@@ -116,27 +123,41 @@ def main(argv=None):
     parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=AGENTS)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--work", default=os.path.join("benchmark", "runs", "speed_walker"))
+    parser.add_argument("--other", help="another tonic_trl checkout, run after ours in each round")
+    parser.add_argument("--skip-tonic", action="store_true", help="run only ours (and --other)")
     args = parser.parse_args(argv)
     source, work = os.path.abspath(args.source), os.path.abspath(args.work)
     print(f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, {ENVIRONMENT}, one thread, "
-          f"{args.rounds} rounds (Tonic then ours), env steps/s over each agent's window", flush=True)
-    summary = []
+          f"{args.rounds} rounds (Tonic, ours{', other' if args.other else ''}), env steps/s over each agent's window", flush=True)
+    summary, paired = [], []
     for agent in args.agents:
-        wall, cpu = [], []
+        wall, cpu, other_wall, other_cpu = [], [], [], []
         for round_index in range(args.rounds):
-            tonic = run("tonic", agent, source, work)
+            tonic = None if args.skip_tonic else run("tonic", agent, source, work)
             ours = run("ours", agent, source, work)
-            wall.append(ours[0] / tonic[0])
-            cpu.append(ours[1] / tonic[1])
-            print(f"{agent:5s} round {round_index}: steps/s wall Tonic {tonic[0]:6.1f} ours {ours[0]:6.1f} "
-                  f"ratio {wall[-1]:4.2f} | per CPU second Tonic {tonic[1]:6.1f} ours {ours[1]:6.1f} "
-                  f"ratio {cpu[-1]:4.2f}", flush=True)
-        summary.append((agent, wall, cpu))
-    print("\n| agent | wall-clock ratios per round (ours/Tonic) | median | CPU-time ratios | median |")
-    print("|---|---|---|---|---|")
-    for agent, wall, cpu in summary:
-        print(f"| {agent} | {', '.join(f'{ratio:.2f}' for ratio in wall)} | {statistics.median(wall):.2f} | "
-              f"{', '.join(f'{ratio:.2f}' for ratio in cpu)} | {statistics.median(cpu):.2f} |")
+            line = f"{agent:5s} round {round_index}: steps/s wall, per CPU second: ours {ours[0]:6.1f}, {ours[1]:6.1f}"
+            if tonic is not None:
+                wall.append(ours[0] / tonic[0])
+                cpu.append(ours[1] / tonic[1])
+                line += f" | Tonic {tonic[0]:6.1f}, {tonic[1]:6.1f}, ours/Tonic {wall[-1]:4.2f}, {cpu[-1]:4.2f}"
+            if args.other:
+                other = run("ours", agent, source, work, checkout=args.other)
+                other_wall.append(ours[0] / other[0])
+                other_cpu.append(ours[1] / other[1])
+                line += f" | other {other[0]:6.1f}, {other[1]:6.1f}, ours/other {other_wall[-1]:5.3f}, {other_cpu[-1]:5.3f}"
+            print(line, flush=True)
+        if wall:
+            summary.append((agent, wall, cpu))
+        if other_wall:
+            paired.append((agent, other_wall, other_cpu))
+    for title, rows in (("ours/Tonic", summary), (f"ours/other ({args.other})", paired)):
+        if not rows:
+            continue
+        print(f"\n| agent | wall-clock ratios per round ({title}) | median | CPU-time ratios | median |")
+        print("|---|---|---|---|---|")
+        for agent, wall, cpu in rows:
+            print(f"| {agent} | {', '.join(f'{ratio:.3f}' for ratio in wall)} | {statistics.median(wall):.3f} | "
+                  f"{', '.join(f'{ratio:.3f}' for ratio in cpu)} | {statistics.median(cpu):.3f} |")
 
 
 if __name__ == "__main__":

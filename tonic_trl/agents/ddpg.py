@@ -69,6 +69,8 @@ class DDPG(Agent):
         with self.building(seeding.derive(seed, 0)):
             self.model = build(self.model, models.observation_size(observation_spec), action_size)
             self.loss = self.loss_fn(self.model.actor, self.model.critic)
+        if hasattr(self.loss, "writes_priority"):  # TD errors only for a replay that reads them
+            self.loss.writes_priority = getattr(self.replay, "prioritized", True)
         self.place(self.model, self.loss)
         self.compile_calls(self.loss, "critic_loss", "actor_loss")
         self.normalizer = self.model.observation_normalizer
@@ -105,15 +107,16 @@ class DDPG(Agent):
     def _update_phase(self):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
-        for index, batch in enumerate(self.replay.batches()):
-            infos = {"critic": self._critic_step(batch)}
-            self.replay.update_priority(batch)  # the critic loss wrote the TD errors
-            if (index + 1) % self.delay_steps == 0:
-                infos["actor"] = self._actor_step(batch)
-                self.loss.update_targets()
-            for group, values in infos.items():
-                for key, value in values.items():
-                    metrics.setdefault(_metric_name(group, key), []).append(value)
+        with normalizers.fixed(self.normalizer):  # each batch's observations normalized once, not at each network
+            for index, batch in enumerate(self.replay.batches()):
+                infos = {"critic": self._critic_step(batch)}
+                self.replay.update_priority(batch)  # the critic loss wrote the TD errors
+                if (index + 1) % self.delay_steps == 0:
+                    infos["actor"] = self._actor_step(batch)
+                    self.loss.update_targets()
+                for group, values in infos.items():
+                    for key, value in values.items():
+                        metrics.setdefault(_metric_name(group, key), []).append(value)
         return metrics
 
     def _critic_step(self, batch):

@@ -37,8 +37,31 @@ def evaluate(network, inputs, out_key):
     """`network`'s output `out_key` for `inputs` (in_key -> tensor, all with the same batch dims)."""
     if _is_plain(network):
         return network.module(*(inputs[key] for key in network.in_keys))
+    return _evaluate_on_tensordict(network, inputs, out_key)
+
+
+def _evaluate_on_tensordict(network, inputs, out_key):
     batch = next(iter(inputs.values())).shape[:-1]
     return network(TensorDict(dict(inputs), batch_size=batch)).get(out_key)
+
+
+class _Reading:
+    """How a loss reads one network, decided once per network object (`OffPolicyLoss.reading`):
+    a plain TensorDictModule's module is called on the batch's entries by its in_keys (what
+    `evaluate` does, without its per-call checks and dict of inputs); anything else goes
+    through `evaluate`'s TensorDict path."""
+
+    def __init__(self, network):
+        self.network, self.in_keys = network, tuple(network.in_keys)
+        self.module = network.module if _is_plain(network) else None
+        self.stacked = isinstance(getattr(network, "module", None), Ensemble)
+
+    def __call__(self, tensordict, out_key, replaced_key=None, replaced=None):
+        """The output for the entries of `tensordict`, `replaced` standing for `replaced_key`'s."""
+        arguments = [replaced if key == replaced_key else tensordict.get(key) for key in self.in_keys]
+        if self.module is not None:
+            return self.module(*arguments)
+        return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
 
 
 def inputs(network, tensordict, **replaced):
@@ -161,6 +184,8 @@ class OffPolicyLoss(ActorCriticLoss):
                 if source.requires_grad:
                     self._online_parameters.append(source)
                     self._target_parameters.append(target)
+        self.__dict__["_readings"] = {}  # id(network) -> its _Reading (a plain dict, not a registered module)
+        self.writes_priority = True  # an agent turns it off when its replay reads no priorities
 
     @property
     def actor_network_params(self):
@@ -195,9 +220,13 @@ class OffPolicyLoss(ActorCriticLoss):
         """The critic loss from per-critic, per-sample losses [N, B]: the sum over critics of
         the batch mean, each sample weighted by the batch's importance weight, if any
         (prioritized replay). The per-sample TD errors [N, B] (their largest over the
-        critics) go to the batch's priority entry."""
+        critics) go to the batch's priority entry: `td_errors` is a function giving them,
+        called (without gradient) only while `writes_priority` is on; the agents turn it off
+        when their replay has no priorities to update, so that nothing computes what nothing reads."""
         keys = self.tensor_keys
-        tensordict.set(keys.priority, td_errors.detach().max(0).values)
+        if self.writes_priority:
+            with torch.no_grad():
+                tensordict.set(keys.priority, td_errors().max(0).values)
         weights = tensordict.get(keys.priority_weight, None)
         return (losses if weights is None else losses * weights).mean(-1).sum()
 
@@ -206,25 +235,35 @@ class OffPolicyLoss(ActorCriticLoss):
     def _stacked(network):
         return isinstance(getattr(network, "module", None), Ensemble)
 
+    def reading(self, network):
+        """`network`'s `_Reading`, kept for that network object (a network put in place of
+        another gets its own)."""
+        reading = self._readings.get(id(network))
+        if reading is None or reading.network is not network:
+            reading = self._readings[id(network)] = _Reading(network)
+        return reading
+
     def action(self, tensordict, target=False):
         actor = self.target_actor_network if target else self.actor_network
-        return evaluate(actor, inputs(actor, tensordict), self.tensor_keys.action)
+        return self.reading(actor)(tensordict, self.tensor_keys.action)
 
     def critic_outputs(self, tensordict, action=None, target=False, first=False):
         """Every critic's output at (s, a) (a: the batch's action unless given), [N, *batch, K];
         with first=True critic 1's alone, [1, *batch, K], with its weights as constants."""
-        critics = self.target_qvalue_network if target else self.qvalue_network
-        value_key = self.tensor_keys.state_action_value
-        replaced = {} if action is None else {self.tensor_keys.action: action}
+        readings = [self.reading(critic) for critic in (self.target_qvalue_network if target else self.qvalue_network)]
+        keys = self.tensor_keys
+        value_key, action_key = keys.state_action_value, None if action is None else keys.action
         if first:
-            critic = critics[0]
-            if self._stacked(critic):
-                with critic.module.member(0):
-                    return evaluate(critic, inputs(critic, tensordict, **replaced), value_key)
-            with no_weight_gradients(critic):
-                return evaluate(critic, inputs(critic, tensordict, **replaced), value_key)[None]
-        outputs = [evaluate(critic, inputs(critic, tensordict, **replaced), value_key) for critic in critics]
-        outputs = [output if self._stacked(critic) else output[None] for critic, output in zip(critics, outputs)]
+            reading = readings[0]
+            if reading.stacked:
+                with reading.network.module.member(0):
+                    return reading(tensordict, value_key, action_key, action)
+            with no_weight_gradients(reading.network):
+                return reading(tensordict, value_key, action_key, action)[None]
+        if len(readings) == 1 and readings[0].stacked:  # one Ensemble: [N, *batch, K] already
+            return readings[0](tensordict, value_key, action_key, action)
+        outputs = [reading(tensordict, value_key, action_key, action) for reading in readings]
+        outputs = [output if reading.stacked else output[None] for reading, output in zip(readings, outputs)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
 
 

@@ -69,7 +69,7 @@ class DDPGLoss(OffPolicyLoss):
             targets = self.target_values(tensordict)
         values = self.values(self.critic_outputs(tensordict))
         errors = values - targets
-        return {"loss_qvalue": self.reduce(errors.square(), errors.detach().abs(), tensordict), **_means(values)}
+        return {"loss_qvalue": self.reduce(errors.square(), errors.abs, tensordict), **_means(values)}
 
     def actor_loss(self, tensordict):
         values = self.values(self.critic_outputs(tensordict, self.action(tensordict), first=True))

@@ -60,7 +60,7 @@ class _Categorical:
             targets = self.target_distribution(tensordict)
         outputs = self.critic_outputs(tensordict)
         cross_entropy = -(targets * functional.log_softmax(outputs, -1)).sum(-1)  # [N, B]
-        return {"loss_qvalue": self.reduce(cross_entropy, cross_entropy, tensordict),
+        return {"loss_qvalue": self.reduce(cross_entropy, cross_entropy.detach, tensordict),
                 **_means(self.values(outputs))}
 
 

@@ -132,7 +132,7 @@ class MPOLoss(OffPolicyLoss):
             targets = self.reward(tensordict) + self.discount(tensordict) * next_values
         values = self.values(self.critic_outputs(tensordict))
         errors = values - targets
-        return {"loss_qvalue": self.reduce(errors.square(), errors.detach().abs(), tensordict), **_means(values)}
+        return {"loss_qvalue": self.reduce(errors.square(), errors.abs, tensordict), **_means(values)}
 
     def actor_loss(self, tensordict):
         with torch.no_grad():

@@ -97,7 +97,7 @@ class DQNLoss(OffPolicyLoss):
             targets = self.target_values(tensordict)
         values = chosen_values(self.values(tensordict), self.indices(tensordict.get(self.tensor_keys.action)))
         errors = values - targets
-        loss = self.reduce(_ELEMENT_LOSSES[self.loss_function](errors)[None], errors.detach().abs()[None], tensordict)
+        loss = self.reduce(_ELEMENT_LOSSES[self.loss_function](errors)[None], lambda: errors.abs()[None], tensordict)
         return {"loss_qvalue": loss, "q": values.detach().mean()}
 
     def actor_loss(self, tensordict):

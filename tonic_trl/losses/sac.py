@@ -72,7 +72,7 @@ class SACLoss(OffPolicyLoss):
             targets = self.target_values(tensordict)
         values = self.values(self.critic_outputs(tensordict))
         errors = values - targets
-        return {"loss_qvalue": self.reduce(errors.square(), errors.detach().abs(), tensordict), **_means(values)}
+        return {"loss_qvalue": self.reduce(errors.square(), errors.abs, tensordict), **_means(values)}
 
     def actor_loss(self, tensordict):
         actions, log_prob = self.sample(tensordict)

@@ -28,7 +28,8 @@ class StackedLinear(nn.Module):
     def forward(self, inputs):
         weight, bias = self.weight, self.bias
         if self.member is not None:
-            weight, bias = weight[self.member:self.member + 1], bias[self.member:self.member + 1]
+            if weight.shape[0] > 1:  # (a stack of one is that member already)
+                weight, bias = weight[self.member:self.member + 1], bias[self.member:self.member + 1]
             if self.detach:
                 weight, bias = weight.detach(), bias.detach()
         if inputs.dim() == 2:

@@ -65,6 +65,11 @@ class Buffer:
         self.replay_buffer = self._tail = self.workers = self.rows = None
         self.last_steps = 0
 
+    @property
+    def prioritized(self):
+        """Whether sampling reads priorities (the agents then write their TD errors for `update_priority`)."""
+        return isinstance(self.sampler, PrioritizedSampler)
+
     def __len__(self):
         return 0 if self.replay_buffer is None else len(self.replay_buffer)
 
