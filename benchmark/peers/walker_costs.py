@@ -8,10 +8,7 @@ steps, then reports the best of 5 repeats, in CPU microseconds (`time.process_ti
 - update: one batch of Tonic's update phase (50 batches of 100), the phase's sampling included;
 - acting: the exploration policy alone on one observation, repeated;
 - act + env: acting and stepping the env in turn (ours: the collector's batch of 50 steps,
-  its final stack included), which is what a training step costs besides the update;
-- ours also: one critic step, one actor step and one target update alone, on one batch (a
-  batch of the update phase costs a critic step, plus an actor step and a target update every
-  `delay_steps`-th batch: TD3's delay halves the second).
+  its final stack included), which is what a training step costs besides the update.
 cProfile inflates many-small-call Python code (Tonic's per-tensor Adam, our TensorDict
 plumbing) unevenly; these are the unprofiled costs. Both libraries pay a cost for alternating
 MuJoCo and torch (caches): acting + env is more than acting plus env timed apart.
@@ -59,11 +56,6 @@ def ours(agent_name):
         steps += agent.steps_between_updates
         agent.update(next(batches), steps)
     update = best(agent._update_phase, 4) / agent.replay.batch_iterations
-    batch = next(iter(agent.replay.batches()))
-    parts = {"critic step": best(lambda: agent._critic_step(batch), 20),
-             "actor step": best(lambda: agent._actor_step(batch), 20), "target update": best(agent.loss.update_targets, 20)}
-    print(f"ours  {agent_name}: " + ", ".join(f"{name} {cost:.0f} us" for name, cost in parts.items())
-          + f" (delay {agent.delay_steps})", flush=True)
     carrier = collector._carrier
     with set_exploration_type(ExplorationType.RANDOM), torch.inference_mode():
         acting = best(lambda: policy(carrier), 500)
