@@ -54,7 +54,7 @@ class _Reading:
     def __init__(self, network):
         self.network, self.in_keys = network, tuple(network.in_keys)
         self.module = network.module if _is_plain(network) else None
-        self.stacked = isinstance(getattr(network, "module", None), Ensemble)
+        self.stacked = OffPolicyLoss._stacked(network)
 
     def __call__(self, tensordict, out_key, replaced_key=None, replaced=None):
         """The output for the entries of `tensordict`, `replaced` standing for `replaced_key`'s."""
