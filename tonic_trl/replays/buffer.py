@@ -67,7 +67,8 @@ class Buffer:
 
     @property
     def prioritized(self):
-        """Whether sampling reads priorities (the agents then write their TD errors for `update_priority`)."""
+        """Whether sampling reads priorities (the agents then write their TD errors for
+        `update_priority`): TorchRL's own test in `update_tensordict_priority`."""
         return isinstance(self.sampler, PrioritizedSampler)
 
     def __len__(self):
