@@ -2,26 +2,29 @@ after_training: null
 agent: tonic_trl.agents.SAC()
 before_training: null
 checkpoint: last
-environment: tonic_trl.envs.Gym('HalfCheetah-v5')
-environment_name: null
+device: null
+environment: tonic_trl.envs.Gym("HalfCheetah-v5")
+environment_name: HalfCheetah-v5
 header: null
-name: null
+name: SAC
 parallel: 1
 path: null
 resolved:
   agent: tonic_trl.agents.SAC()
-  command: /tmp/venv/bin/python -m tonic_trl.train --agent tonic_trl.agents.SAC()
-    --environment tonic_trl.envs.Gym('HalfCheetah-v5') --trainer tonic_trl.Trainer(steps=100000,
-    epoch_steps=10000, save_steps=33333, show_progress=False) --seed 0
-  environment: tonic_trl.envs.Gym('HalfCheetah-v5')
+  command: /work/main/.venv/bin/python -m tonic_trl.train --agent tonic_trl.agents.SAC()
+    --environment tonic_trl.envs.Gym("HalfCheetah-v5") --trainer tonic_trl.Trainer(steps=100000,
+    epoch_steps=10000, show_progress=False) --seed 0 --name SAC --environment_name
+    HalfCheetah-v5
+  device: cpu
+  environment: tonic_trl.envs.Gym("HalfCheetah-v5")
   environment_name: HalfCheetah-v5
   header: null
   name: SAC
   parallel: 1
   seed: 0
   sequential: 1
-  test_environment: tonic_trl.envs.Gym('HalfCheetah-v5')
-  trainer: tonic_trl.Trainer(steps=100000, epoch_steps=10000, save_steps=33333, show_progress=False)
+  test_environment: tonic_trl.envs.Gym("HalfCheetah-v5")
+  trainer: tonic_trl.Trainer(steps=100000, epoch_steps=10000, show_progress=False)
   versions:
     gymnasium: 1.4.0
     python: 3.11.7
@@ -32,4 +35,4 @@ resolved:
 seed: 0
 sequential: 1
 test_environment: null
-trainer: tonic_trl.Trainer(steps=100000, epoch_steps=10000, save_steps=33333, show_progress=False)
+trainer: tonic_trl.Trainer(steps=100000, epoch_steps=10000, show_progress=False)
