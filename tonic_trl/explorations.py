@@ -21,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import devices, seeding
+from tonic_trl.models.policies import without_grad
 
 
 class NoActionNoise(TensorDictModuleBase):
@@ -44,10 +45,8 @@ class NoActionNoise(TensorDictModuleBase):
         self.steps = 0
         return self
 
+    @without_grad
     def forward(self, tensordict):
-        if torch.is_grad_enabled():  # (the collector runs without grad already: no context to enter per step)
-            with torch.no_grad():
-                return self.forward(tensordict)
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return self.policy(tensordict)
         steps, self.steps = self.steps, self.steps + tensordict.numel()

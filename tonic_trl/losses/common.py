@@ -260,8 +260,6 @@ class OffPolicyLoss(ActorCriticLoss):
                     return reading(tensordict, value_key, action_key, action)
             with no_weight_gradients(reading.network):
                 return reading(tensordict, value_key, action_key, action)[None]
-        if len(readings) == 1 and readings[0].stacked:  # one Ensemble: [N, *batch, K] already
-            return readings[0](tensordict, value_key, action_key, action)
         outputs = [reading(tensordict, value_key, action_key, action) for reading in readings]
         outputs = [output if reading.stacked else output[None] for reading, output in zip(readings, outputs)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)

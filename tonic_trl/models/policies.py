@@ -21,6 +21,19 @@ from tonic_trl.models import direct
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
+def without_grad(method):
+    """`torch.no_grad()` for an acting method, entered only where gradients are on: the
+    collector already acts without them, and entering the context costs more than the check
+    at every env step."""
+    @functools.wraps(method)
+    def acting(*args, **kwargs):
+        if torch.is_grad_enabled():
+            with torch.no_grad():
+                return method(*args, **kwargs)
+        return method(*args, **kwargs)
+    return acting
+
+
 class DeterministicActor(TensorDictModule):
     """A TensorDictModule writing `network(*in_keys)` under its one out_key ("action")."""
 
@@ -179,10 +192,8 @@ class GaussianActor(SamplingActor):
             return self
         return functools.partial(self._act, network=direct.direct(self.network))
 
+    @without_grad
     def _act(self, tensordict, network):
-        if torch.is_grad_enabled():  # (the collector already runs without grad: no context to enter)
-            with torch.no_grad():
-                return self._act(tensordict, network)
         _, keys, distribution_class = self._parts()
         loc, scale = network(*(tensordict.get(key) for key in keys))
         if exploration_type() == ExplorationType.RANDOM:
@@ -206,7 +217,7 @@ class CategoricalActor(SamplingActor):
     def get_dist(self, tensordict, *args, **kwargs):
         return Categorical(self.parameters_of(tensordict))
 
-    @torch.no_grad()
+    @without_grad
     def forward(self, tensordict, *args, **kwargs):
         logits = self.parameters_of(tensordict)
         if exploration_type() == ExplorationType.RANDOM:
