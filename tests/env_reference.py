@@ -1,19 +1,18 @@
-"""Trajectories of the default env builders, as digests, for tests/test_env_identity.py.
+"""Trajectories of the default env builders, and the same trajectories by hand, for
+tests/test_env_identity.py.
 
-    PYTHONPATH=<a tonic_trl checkout> python tests/env_reference.py [--write tests/data/env_reference.json]
-
-The same fixed actions (uniform in [-1.5, 1.5], so a third of them out of bounds) and
-seeds are stepped with `step_and_maybe_reset`, the loop a collector runs. The reference
-file was written from commit 520db25 (the numpy core that owned the rules), so the test
-checks that the transform stack gives the same trajectories bit for bit.
+`trajectory` steps a builder's env (the numpy core under Tonic's transform stack) with
+`step_and_maybe_reset`, the loop a collector runs, on fixed actions uniform in
+[-1.5, 1.5] (so a third of them are out of bounds). `by_hand` steps raw suite envs from
+the same factory with the same seeds and actions, and applies Tonic's rules itself:
+clip to [-1, 1] and map onto the bounds, count the steps, flag the limit as a truncation
+(or a termination with `terminal_timeouts`), append the time feature, reset what is done.
 """
-
-import argparse
-import hashlib
-import json
 
 import numpy as np
 import torch
+
+from tonic_trl import seeding
 
 STEPS = 2000
 CASES = {
@@ -35,17 +34,24 @@ ENTRIES = {
 }
 
 
-def trajectory(expression, steps=STEPS, seed=3):
+def build(expression):
     import tonic_trl.envs
-    env = eval(expression, vars(tonic_trl.envs))
+    return eval(expression, vars(tonic_trl.envs))
+
+
+def actions(seed, shape, steps=STEPS):
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-1.5, 1.5, shape).astype(np.float32) for _ in range(steps)]
+
+
+def trajectory(expression, steps=STEPS, seed=3):
+    env = build(expression)
     try:
         env.set_seed(seed)
-        rng = np.random.default_rng(seed)
-        shape = tuple(env.action_spec.shape)
         tensordict = env.reset()
         rows = {name: [] for name in ENTRIES}
-        for _ in range(steps):
-            tensordict.set("action", torch.as_tensor(rng.uniform(-1.5, 1.5, shape), dtype=torch.float32))
+        for action in actions(seed, tuple(env.action_spec.shape), steps):
+            tensordict.set("action", torch.from_numpy(action))
             stepped, tensordict = env.step_and_maybe_reset(tensordict)
             for name, read in ENTRIES.items():
                 rows[name].append(read(stepped).clone())
@@ -54,29 +60,54 @@ def trajectory(expression, steps=STEPS, seed=3):
     return {name: torch.stack(values).numpy() for name, values in rows.items()}
 
 
-def digest(array):
-    array = np.ascontiguousarray(array)
-    return f"{array.dtype}{list(array.shape)}:" + hashlib.sha256(array.tobytes()).hexdigest()
+def by_hand(expression, steps=STEPS, seed=3):
+    """`trajectory`'s arrays, from raw envs and Tonic's rules written out here."""
+    env = build(expression)
+    base, limit, terminal = env.base_env, env.max_episode_steps, env.timeouts.terminal
+    time_feature = "TimeFeature" in repr(env.transform)
+    batched, count = bool(env.batch_size), max(env.batch_size.numel(), 1)
+    shape = tuple(env.action_spec.shape)
+    env.close()
+    raws = [base.factory() for _ in range(count)]
+    low, high = raws[0].action_space.low.astype(np.float32), raws[0].action_space.high.astype(np.float32)
+    scale, offset = (high - low) / np.float32(2), (high + low) / np.float32(2)
+    unit = bool((low == -1).all() and (high == 1).all())  # then the clipped action as it is
 
+    def observe(observation, steps_done):
+        observation = np.asarray(observation, np.float32).ravel()
+        if time_feature:
+            # -1 + 2 t / T, each operation in float32 as the transform computes it
+            feature = np.float32(-1) + np.float32(2) * np.float32(steps_done) / np.float32(limit)
+            observation = np.append(observation, feature).astype(np.float32)
+        return observation
 
-def summary(arrays):
-    return {name: {"digest": digest(array), "head": array[:3].tolist(),
-                   "flags": int(array.sum()) if array.dtype == bool else None}
-            for name, array in arrays.items()}
-
-
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write")
-    arguments = parser.parse_args()
-    result = {name: summary(trajectory(expression)) for name, expression in CASES.items()}
-    text = json.dumps(result, indent=1, sort_keys=True)
-    if arguments.write:
-        with open(arguments.write, "w") as file:
-            file.write(text + "\n")
-    for name, entries in result.items():
-        print(name, {key: value["digest"][-8:] for key, value in entries.items()})
-
-
-if __name__ == "__main__":
-    main()
+    seeds = seeding.worker_seeds(seed, count)
+    counts = [0] * count
+    current = [observe(raw.reset(seed=s)[0], 0) for raw, s in zip(raws, seeds)]
+    rows = {name: [] for name in ENTRIES}
+    for action in actions(seed, shape, steps):
+        action = action.reshape(count, -1)
+        step = {name: [] for name in ENTRIES}
+        for index, raw in enumerate(raws):
+            clipped = np.minimum(np.maximum(action[index], np.float32(-1)), np.float32(1))
+            observation, reward, terminated, truncated, _ = raw.step(clipped if unit else clipped * scale + offset)
+            counts[index] += 1
+            timeout = counts[index] >= limit
+            terminated = bool(terminated) or (terminal and timeout)
+            truncated = (bool(truncated) or timeout) and not terminated
+            following = observe(observation, counts[index])
+            for name, value in (("observation", current[index]), ("next_observation", following),
+                                ("reward", np.float32([reward])), ("terminated", [terminated]),
+                                ("truncated", [truncated]), ("done", [terminated or truncated]),
+                                ("step_count", [counts[index]])):
+                step[name].append(value)
+            if terminated or truncated:
+                counts[index] = 0
+                following = observe(raw.reset()[0], 0)
+            current[index] = following
+        for name, values in step.items():
+            rows[name].append(np.array(values) if batched else np.array(values[0]))
+    for raw in raws:
+        raw.close()
+    dtypes = {"terminated": bool, "truncated": bool, "done": bool, "step_count": np.int64}
+    return {name: np.stack(values).astype(dtypes.get(name, np.float32)) for name, values in rows.items()}
