@@ -149,7 +149,7 @@ class TonicEnv(EnvBase):
         actions = get_entry(tensordict, "action")
         array = numpy_view(actions)
         result = self.workers.step(array if array is not None else actions.detach().cpu().numpy())
-        if not np.isfinite(result[0]).all():
+        if np.count_nonzero(np.isfinite(result[0])) != result[0].size:  # (numpy's cheapest form of this test)
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
         arrays = result if self._batched else [array[0] for array in result]
         outputs = dict(zip(_NEXT_ENTRIES, map(torch.from_numpy, arrays)))

@@ -13,6 +13,7 @@ costs less than numpy's clip). Elsewhere (an accelerator, a tensor that requires
 same formulas run in torch.
 """
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
@@ -96,6 +97,7 @@ class Timeouts(StepCounter):
         super().__init__(max_steps=limit, truncated_key="truncated", step_count_key="step_count")
         self.terminal = bool(terminal)
         self._last = None  # the counts the env's current root holds
+        self._last_array = None  # their numpy view, where they have one
         self._restored = None  # counts to continue at the next full reset
 
     @property
@@ -104,14 +106,16 @@ class Timeouts(StepCounter):
 
     def _step(self, tensordict, next_tensordict):
         count = get_entry(tensordict, "step_count")
-        array = numpy_view(count)
+        state = self.__dict__  # (nn.Module's attribute lookups and __setattr__ cost more than the step)
+        # The counts this transform wrote last come with their numpy view (one torch call less).
+        array = state["_last_array"] if count is state["_last"] else numpy_view(count)
         if array is not None:
             array = array + 1
             count = torch.from_numpy(array)
         else:
             count = count + 1
         set_entry(next_tensordict, "step_count", count)
-        self.__dict__["_last"] = count  # (nn.Module's __setattr__ costs more than the step)
+        state["_last"], state["_last_array"] = count, array
         if self.max_steps is None:
             return next_tensordict
         truncated = get_entry(next_tensordict, "truncated")
@@ -120,7 +124,8 @@ class Timeouts(StepCounter):
             if array.size == 1:  # one env: Python scalars (a numpy reduction costs more)
                 usual = array.item() < self.max_steps and not truncated_array.item()
             else:
-                usual = not (array.max() >= self.max_steps or truncated_array.any())
+                # (count_nonzero is numpy's cheapest test on a few values; .max() and .any() cost more)
+                usual = not (np.count_nonzero(array >= self.max_steps) or np.count_nonzero(truncated_array))
             if usual:
                 return next_tensordict  # the usual step: no flag to change
         elif not ((count >= self.max_steps) | truncated).any():
@@ -150,7 +155,7 @@ class Timeouts(StepCounter):
                 counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
         self.__dict__["_restored"] = None
         tensordict_reset.set("step_count", counts)
-        self.__dict__["_last"] = counts
+        self.__dict__["_last"], self.__dict__["_last_array"] = counts, numpy_view(counts)
         return tensordict_reset
 
     def get_state(self):
@@ -161,7 +166,7 @@ class Timeouts(StepCounter):
 
     def clone(self):
         copy = super().clone()
-        copy._last = copy._restored = None
+        copy._last = copy._last_array = copy._restored = None
         return copy
 
 

@@ -14,6 +14,7 @@ them (`env.append_transform(...)`).
 
 import sys
 
+import numpy as np
 import torch
 from torchrl.data import Categorical, Composite, OneHot
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv
@@ -26,8 +27,8 @@ _NOT_CARRIED = ("next", "action", "reward")
 
 
 def done_any(done):
-    """done.any(), in numpy for a CPU tensor (a few us less)."""
-    return bool(done.numpy().any()) if done.is_cpu else bool(done.any())
+    """done.any(), in numpy for a CPU tensor (a few us less; count_nonzero is numpy's cheapest test)."""
+    return bool(np.count_nonzero(done.numpy())) if done.is_cpu else bool(done.any())
 
 
 def _plain(tensordict):
