@@ -1,6 +1,6 @@
 """Env steps per second on HalfCheetah-v5 with random actions, as ratios to raw gymnasium.
 
-    python benchmark/env_speed.py [--steps 5000] [--rounds 5] [--grad-mode inference] [--clock cpu]
+    python benchmark/env_speed.py [--steps 5000] [--rounds 5] [--grad-mode inference] [--clock cpu] [--systems 1,2]
 
 Systems run interleaved (A B C D A B C D ...) in one process, and each ratio is
 the median over rounds, so that machine noise hits every system alike. The TorchRL-side
@@ -84,6 +84,8 @@ def main():
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--grad-mode", choices=list(GRAD_MODES), default="grad")
     parser.add_argument("--clock", choices=list(CLOCKS), default="wall")
+    parser.add_argument("--systems", help="comma-separated numbers of the systems to run (1-4, in the "
+                        "order of the table; default: all)")
     arguments = parser.parse_args()
     GRAD_MODE[0], CLOCK[0] = arguments.grad_mode, CLOCKS[arguments.clock]
     torch.set_num_threads(1)
@@ -94,6 +96,9 @@ def main():
         "torchrl GymEnv + transforms": torchrl_gymenv,
         "tonic_trl wrap(GymEnv)": wrapped_gymenv,
     }
+    if arguments.systems:
+        chosen = [int(number) - 1 for number in arguments.systems.split(",")]
+        builders = {name: build for index, (name, build) in enumerate(builders.items()) if index in chosen}
     envs = {name: build() for name, build in builders.items()}
     rates = {name: [] for name in ["raw gymnasium", *builders]}
     for _ in range(arguments.rounds):
