@@ -446,8 +446,9 @@ def measure(algorithm, system, threads, other=None):
     """One system in a fresh process with `threads` threads; returns its rates. "tonic_trl-other"
     is the tonic_trl system with `other` first on PYTHONPATH (e.g. an older checkout)."""
     environment = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    if system == "tonic_trl-other":
-        system, environment["PYTHONPATH"] = "tonic_trl", other
+    if system == "tonic_trl-other":  # the rest of PYTHONPATH stays (e.g. pinned simulator versions)
+        system = "tonic_trl"
+        environment["PYTHONPATH"] = os.pathsep.join([other, *filter(None, [environment.get("PYTHONPATH")])])
     output = subprocess.run([sys.executable, __file__, "--algorithm", algorithm, "--child", system,
                              "--threads", str(threads)], env=environment, capture_output=True, text=True, check=True)
     return json.loads(output.stdout.strip().splitlines()[-1])

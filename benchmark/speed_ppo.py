@@ -279,7 +279,9 @@ def main():
         for system in args.systems if round_index % 2 == 0 else args.systems[::-1]:
             one, env = system, environment
             if system == OTHER:
-                one, env = "tonic_trl-80", dict(environment, PYTHONPATH=os.path.abspath(args.other))
+                # The checkout goes first on PYTHONPATH; the rest stays (e.g. pinned simulator versions).
+                path = os.pathsep.join([os.path.abspath(args.other), *filter(None, [environment.get("PYTHONPATH")])])
+                one, env = "tonic_trl-80", dict(environment, PYTHONPATH=path)
             output = subprocess.run([sys.executable, __file__, "--one", one, "--segments", str(args.segments),
                                      "--seed", str(round_index)], env=env, check=True,
                                     capture_output=True, text=True).stdout
