@@ -209,6 +209,22 @@ def test_partial_resets_restart_only_finished_counters(make_base, closing):
     assert roots[3]["observation"][1].tolist() == [3.0, 13.0]  # untouched by the other's reset
 
 
+def test_timeouts_read_counts_changed_in_place(closing):
+    """Timeouts reuses the numpy view of the counts it wrote: a count changed in place in the
+    root (the same tensor) is the one it continues from."""
+    env = wrap(_tonic_batch([None, None]), max_episode_steps=6)
+    closing(env)
+    td = env.reset()
+    for counts, expected, truncated in (([4, 0], [5, 1], [False, False]), ([5, 1], [6, 2], [True, False])):
+        td.set("action", torch.zeros(2, 2))
+        stepped, td = env.step_and_maybe_reset(td)
+        td.get("step_count").copy_(torch.tensor(counts).reshape(2, 1))
+        td.set("action", torch.zeros(2, 2))
+        stepped, td = env.step_and_maybe_reset(td)
+        assert stepped["next", "step_count"].reshape(2).tolist() == expected
+        assert stepped["next", "truncated"].reshape(2).tolist() == truncated
+
+
 # ---------------------------------------------------------------------------
 # TimeFeature
 
