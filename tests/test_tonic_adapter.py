@@ -7,10 +7,20 @@ Tonic's own builder when its source is given in TONIC_SOURCE (skipped otherwise)
 import os
 import sys
 
+import gymnasium
 import numpy as np
 import pytest
+import torch
+import torch.distributions.normal as torch_normal
+from tensordict import TensorDict
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
 
+import tonic_trl  # before any test installs Tonic's stand-in gym, which torchrl's import would trip on
 from benchmark.peers import tonic_v03
+from tonic_trl import models, normalizers
+from tonic_trl.agents import ddpg
+from tonic_trl.models import policies
 
 
 def test_make_gives_an_old_gym_time_limit_around_an_env_without_gymnasiums_limit():
@@ -138,3 +148,93 @@ def test_tonics_torch_actors_see_raw_observations():
         assert agent.model.actor.encoder.observation_normalizer is None, name
         assert agent.model.critic.encoder.observation_normalizer is agent.model.observation_normalizer, name
         assert agent.model.observation_normalizer is not None, name
+
+
+def _raw_actor_sac_model(observation_size, action_size):
+    """tonic_trl's default SAC model with Tonic v0.3 torch's actor input (raw observations)."""
+    normalizer = normalizers.mean_std(observation_size)
+    network = models.Network(models.ObservationEncoder(None),
+                             models.MLP(models.flat_size(observation_size), (256, 256), nn.ReLU),
+                             models.GaussianPolicyHead(256, action_size, loc_activation=None))
+    return models.ActorCritic(models.GaussianActor(network, models.TanhNormal),
+                              ddpg.critics(observation_size, action_size, normalizer, 2), normalizer)
+
+
+@pytest.mark.skipif(not os.environ.get("TONIC_SOURCE"), reason="set TONIC_SOURCE to Tonic v0.3's source folder")
+def test_sac_batch_update_equals_tonics_from_the_same_state(monkeypatch):
+    """One SAC batch (critic step, actor step, target update) from the same weights, normalizer
+    statistics, batch and Gaussian noise: tonic_trl's losses and updated weights equal Tonic
+    v0.3's once our actor reads raw observations as Tonic's does (parity.md, SAC on
+    HalfCheetah-v5); with our default normalized actor the losses differ."""
+    tonic = tonic_v03.load(os.environ["TONIC_SOURCE"])
+    import tonic.torch  # noqa: F401
+    sizes, batch_size = (17, 6), 100
+    generator = torch.Generator().manual_seed(1)
+    normal = [torch.randn(batch_size, sizes[1], generator=generator) for _ in range(2)]  # next actions, actions
+    queue = []
+    monkeypatch.setattr(torch_normal, "_standard_normal", lambda shape, dtype, device: queue.pop(0).clone())
+
+    def rsample(self, sample_shape=torch.Size()):
+        noise = queue.pop(0).clone()
+        self._last = (torch.tanh(self.loc + self.scale * noise), noise)
+        return self._last[0]
+    monkeypatch.setattr(policies.TanhNormal, "rsample", rsample)
+    batch = {"observations": torch.randn(batch_size, sizes[0], generator=generator) * 2,
+             "actions": torch.rand(batch_size, sizes[1], generator=generator) * 1.8 - 0.9,
+             "next_observations": torch.randn(batch_size, sizes[0], generator=generator) * 2,
+             "rewards": torch.randn(batch_size, generator=generator), "discounts": torch.full((batch_size,), 0.99)}
+    mean, std = torch.randn(sizes[0], generator=generator), torch.rand(sizes[0], generator=generator) + 0.5
+
+    def update(model):
+        theirs = tonic.torch.agents.SAC()
+        theirs.initialize(gymnasium.spaces.Box(-np.inf, np.inf, (sizes[0],), np.float32),
+                          gymnasium.spaces.Box(-1, 1, (sizes[1],), np.float32), seed=0)
+        ours = tonic_trl.agents.SAC(model=model)
+        ours.initialize(Composite(observation=Unbounded((sizes[0],))), Bounded(-1, 1, shape=(sizes[1],)), seed=0)
+        their_model, actor = theirs.model, ours.model.actor.module[0].module
+        critics = dict(ours.model.critic.module.network.named_parameters())
+        targets = ours.loss.target_qvalue_network_params["0", "module", "network"]
+        pairs = [(their_model.actor.torso.model[0], actor.torso[0]), (their_model.actor.torso.model[2], actor.torso[2]),
+                 (their_model.actor.head.loc_layer[0], actor.head.loc_layer),
+                 (their_model.actor.head.scale_layer[0], actor.head.scale_layer)]
+        with torch.no_grad():  # Tonic's weights into ours (our twin critics are stacked, [in, out])
+            for theirs_layer, ours_layer in pairs:
+                ours_layer.weight.copy_(theirs_layer.weight)
+                ours_layer.bias.copy_(theirs_layer.bias)
+            for index, (critic, target) in enumerate(((their_model.critic_1, their_model.target_critic_1),
+                                                      (their_model.critic_2, their_model.target_critic_2))):
+                for name, online, old in (("torso.0", critic.torso.model[0], target.torso.model[0]),
+                                          ("torso.2", critic.torso.model[2], target.torso.model[2]),
+                                          ("head.linear", critic.head.v_layer, target.head.v_layer)):
+                    critics[f"{name}.weight"][index].copy_(online.weight.T)
+                    critics[f"{name}.bias"][index, 0].copy_(online.bias)
+                    targets[(*name.split("."), "weight")][index].copy_(old.weight.T)
+                    targets[(*name.split("."), "bias")][index, 0].copy_(old.bias)
+            their_model.observation_normalizer._mean.copy_(mean)
+            their_model.observation_normalizer._std.copy_(std)
+            ours.normalizer.mean.copy_(mean)
+            ours.normalizer.std.copy_(std)
+        queue[:] = list(normal)
+        their_infos = theirs._update_actor_critic(**batch)
+        queue[:] = list(normal)
+        tensordict = TensorDict({"observation": batch["observations"], "action": batch["actions"],
+                                 "next": {"observation": batch["next_observations"],
+                                          "reward": batch["rewards"][:, None],
+                                          "discount": batch["discounts"][:, None]}}, batch_size=[batch_size])
+        with normalizers.fixed(ours.normalizer):
+            critic_infos, actor_infos = ours._critic_step(tensordict), ours._actor_step(tensordict)
+            ours.loss.update_targets()
+        losses = [(float(their_infos["critic"]["loss"]), float(critic_infos["loss_qvalue"])),
+                  (float(their_infos["actor"]["loss"]), float(actor_infos["loss_actor"]))]
+        weights = [(theirs_layer.weight, ours_layer.weight) for theirs_layer, ours_layer in pairs]
+        weights += [(their_model.critic_2.torso.model[2].weight.T, critics["torso.2.weight"][1]),
+                    (their_model.target_critic_1.torso.model[2].weight.T, targets[("torso", "2", "weight")][0])]
+        return losses, weights
+
+    losses, weights = update(_raw_actor_sac_model)
+    for theirs_value, ours_value in losses:
+        assert ours_value == pytest.approx(theirs_value, rel=1e-5)
+    for theirs_weight, ours_weight in weights:
+        torch.testing.assert_close(ours_weight, theirs_weight, rtol=0, atol=1e-6)
+    losses, _ = update(None)  # the default: our actor reads normalized observations
+    assert abs(losses[1][1] - losses[1][0]) > 1e-3
