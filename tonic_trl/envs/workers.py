@@ -91,7 +91,7 @@ class Workers:
         return observations.reshape(len(self.envs), -1), rewards, flags[0], flags[1], flags[2]
 
     def _step_one(self, action):
-        """`_step_all` for one env, without the per-worker lists (a few us less per step)."""
+        """`_step_all` for one env, without the per-worker loop and arrays (a few us less per step)."""
         observation, reward, terminated, truncated, _ = self.envs[0].step(action)
         flags = _FLAGS[int(bool(terminated)), int(bool(truncated))].copy()  # a copy: arrays handed out stay unwritten
         observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
