@@ -13,13 +13,11 @@ import pytest
 import torch
 import torch.distributions.normal as torch_normal
 from tensordict import TensorDict
-from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 
 import tonic_trl  # before any test installs Tonic's stand-in gym, which torchrl's import would trip on
-from benchmark.peers import tonic_v03
-from tonic_trl import models, normalizers
-from tonic_trl.agents import ddpg
+from benchmark.peers import raw_actor, tonic_v03
+from tonic_trl import normalizers
 from tonic_trl.models import policies
 
 
@@ -150,16 +148,6 @@ def test_tonics_torch_actors_see_raw_observations():
         assert agent.model.observation_normalizer is not None, name
 
 
-def _raw_actor_sac_model(observation_size, action_size):
-    """tonic_trl's default SAC model with Tonic v0.3 torch's actor input (raw observations)."""
-    normalizer = normalizers.mean_std(observation_size)
-    network = models.Network(models.ObservationEncoder(None),
-                             models.MLP(models.flat_size(observation_size), (256, 256), nn.ReLU),
-                             models.GaussianPolicyHead(256, action_size, loc_activation=None))
-    return models.ActorCritic(models.GaussianActor(network, models.TanhNormal),
-                              ddpg.critics(observation_size, action_size, normalizer, 2), normalizer)
-
-
 @pytest.mark.skipif(not os.environ.get("TONIC_SOURCE"), reason="set TONIC_SOURCE to Tonic v0.3's source folder")
 def test_sac_batch_update_equals_tonics_from_the_same_state(monkeypatch):
     """One SAC batch (critic step, actor step, target update) from the same weights, normalizer
@@ -231,7 +219,7 @@ def test_sac_batch_update_equals_tonics_from_the_same_state(monkeypatch):
                     (their_model.target_critic_1.torso.model[2].weight.T, targets[("torso", "2", "weight")][0])]
         return losses, weights
 
-    losses, weights = update(_raw_actor_sac_model)
+    losses, weights = update(raw_actor.sac_model)
     for theirs_value, ours_value in losses:
         assert ours_value == pytest.approx(theirs_value, rel=1e-5)
     for theirs_weight, ours_weight in weights:
