@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from tonic_trl import seeding
+from tonic_trl.envs import TimeFeature
 
 STEPS = 2000
 CASES = {
@@ -64,7 +65,7 @@ def by_hand(expression, steps=STEPS, seed=3):
     """`trajectory`'s arrays, from raw envs and Tonic's rules written out here."""
     env = build(expression)
     base, limit, terminal = env.base_env, env.max_episode_steps, env.timeouts.terminal
-    time_feature = "TimeFeature" in repr(env.transform)
+    time_feature = any(isinstance(transform, TimeFeature) for transform in env.transform)
     batched, count = bool(env.batch_size), max(env.batch_size.numel(), 1)
     shape = tuple(env.action_spec.shape)
     env.close()
