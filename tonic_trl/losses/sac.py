@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from tonic_trl.losses.common import OffPolicyLoss, distribution, log_prob, no_weight_gradients
-from tonic_trl.losses.deterministic import DDPGLoss, _means
+from tonic_trl.losses.deterministic import DDPGLoss
 
 
 class SACLoss(OffPolicyLoss):
@@ -67,12 +67,7 @@ class SACLoss(OffPolicyLoss):
         next_values = self.values(self.critic_outputs(next_state, next_actions, target=True)).min(0).values
         return self.reward(tensordict) + self.discount(tensordict) * (next_values - self.alpha * next_log_prob)
 
-    def critic_loss(self, tensordict):
-        with torch.no_grad():
-            targets = self.target_values(tensordict)
-        values = self.values(self.critic_outputs(tensordict))
-        errors = values - targets
-        return {"loss_qvalue": self.reduce(errors.square(), errors.abs, tensordict), **_means(values)}
+    critic_loss = DDPGLoss.critic_loss  # each critic's squared error to the soft target above
 
     def actor_loss(self, tensordict):
         actions, log_prob = self.sample(tensordict)
