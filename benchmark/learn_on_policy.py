@@ -13,8 +13,9 @@ writes the per-epoch test scores (the mean of 5 sampled test episodes) as tables
 import argparse
 import csv
 import os
-import subprocess
 import sys
+
+from train_runs import train
 
 ENVIRONMENT = "tonic_trl.envs.Gym('InvertedPendulum-v5')"
 TRAINER = "tonic_trl.Trainer(steps=300000, epoch_steps=20000, save_steps=300000, show_progress=False)"
@@ -32,17 +33,9 @@ def command(agent, seed):
 
 def run(root, agents, seeds):
     os.makedirs(root, exist_ok=True)
-    environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     for seed in seeds:
         for agent in agents:
-            path = run_path(root, agent, seed)
-            if os.path.isdir(os.path.join(path, "checkpoints")):
-                print(f"skip {path}: already trained", flush=True)
-                continue
-            print("run", " ".join(command(agent, seed)), flush=True)
-            with open(os.path.join(root, f"{agent}-{seed}.out"), "w") as output:
-                subprocess.run(command(agent, seed), cwd=root, env=environment, check=True,
-                               stdout=output, stderr=subprocess.STDOUT)
+            train(root, run_path(root, agent, seed), command(agent, seed), f"{agent}-{seed}.out")
 
 
 def read_scores(path):

@@ -25,10 +25,10 @@ import argparse
 import csv
 import os
 import re
-import subprocess
 import sys
 
 from sb3_runs import learn_and_log
+from train_runs import train
 
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
 SHORT_WARM_UP = {
@@ -73,7 +73,6 @@ SB3_EXPERIMENTS = {"cheetah-sb3": ((0,), False), "cheetah-sb3-matched": ((0, 1, 
 
 def run(root, experiment, seeds=None):
     os.makedirs(root, exist_ok=True)
-    environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     if experiment in SB3_EXPERIMENTS:
         default_seeds, matched = SB3_EXPERIMENTS[experiment]
         for seed in default_seeds if seeds is None else seeds:
@@ -82,14 +81,8 @@ def run(root, experiment, seeds=None):
     for env_name, agent, seed, arguments, _ in EXPERIMENTS[experiment]:
         if seeds is not None and seed not in seeds:
             continue
-        path = os.path.join(root, env_name, agent, str(seed))
-        if os.path.isdir(os.path.join(path, "checkpoints")):
-            print(f"skip {path}: already trained", flush=True)
-            continue
-        print("run", " ".join(command(arguments, seed)), flush=True)
-        with open(os.path.join(root, f"{env_name}-{agent}-{seed}.out"), "w") as output:
-            subprocess.run(command(arguments, seed), cwd=root, env=environment, check=True,
-                           stdout=output, stderr=subprocess.STDOUT)
+        train(root, os.path.join(root, env_name, agent, str(seed)), command(arguments, seed),
+              f"{env_name}-{agent}-{seed}.out")
 
 
 def matched_sb3_sac(seed):
