@@ -7,6 +7,7 @@ Run folders are relative to the CWD, which every test moves to its own tmp_path.
 """
 
 import glob
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -162,6 +163,8 @@ def test_pendulum_end_to_end(capsys):
     assert resolved["versions"]["gymnasium"] == str(gymnasium.__version__)
     assert resolved["versions"]["tonic_trl"] == tonic_trl.__version__
     assert resolved["versions"]["python"].count(".") == 2
+    for simulator in ("mujoco", "dm-control", "pybullet"):  # all three are dependencies
+        assert resolved["versions"][simulator] == importlib.metadata.version(simulator)
     package = os.path.dirname(tonic_trl.__file__)
     head = subprocess.run(["git", "-C", package, "rev-parse", "HEAD"], capture_output=True, text=True)
     if head.returncode == 0:  # a source checkout (as in CI): the run names its commit

@@ -10,6 +10,7 @@ its step counter and appending to its log.csv.
 import argparse
 import contextlib
 import difflib
+import importlib.metadata
 import os
 import platform
 import subprocess
@@ -75,6 +76,9 @@ def execute(flag, snippet, scope):
             raise UserError(f"could not run --{flag} {snippet!r}: {_describe(error)}") from None
 
 
+SIMULATORS = ("mujoco", "dm-control", "pybullet")
+
+
 def versions():
     import gymnasium
     import tensordict
@@ -85,6 +89,11 @@ def versions():
     found = {"python": platform.python_version(), "torch": str(torch.__version__),
              "torchrl": str(torchrl.__version__), "tensordict": str(tensordict.__version__),
              "gymnasium": str(gymnasium.__version__), "tonic_trl": tonic_trl.__version__}
+    for simulator in SIMULATORS:  # a simulator's release can change every trajectory's last bits
+        try:
+            found[simulator] = importlib.metadata.version(simulator)
+        except importlib.metadata.PackageNotFoundError:
+            pass
     commit = source_commit(os.path.dirname(tonic_trl.__file__))
     if commit:
         found["tonic_trl_commit"] = commit
