@@ -1,6 +1,7 @@
 """models.direct: our networks called directly give the module calls' values bit for bit,
 and every module with hooks (or any module under global hooks) is still called as a module;
-the actors' and the trainer's `rollout_call` built on it."""
+the actors' and the trainer's `rollout_call` built on it; the off-policy losses' direct
+scope (`OffPolicyLoss.direct_calls`)."""
 
 import pytest
 import torch
@@ -53,7 +54,7 @@ def test_direct_call_equals_module_call(name, grad):
         assert _equal(direct.direct(network)(observations), network(observations))
 
 
-def test_a_dict_observation_encoder_and_an_action_encoder_are_called_as_modules():
+def test_a_dict_observation_encoder_and_an_action_encoder_give_the_module_calls_values():
     torch.manual_seed(0)
     per_key = normalizers.mean_std({"a": 2, "b": 3})
     dict_network = models.Network(models.ObservationEncoder(per_key), models.MLP(5, (4,), nn.Tanh),
@@ -158,3 +159,109 @@ def test_finite_actions_rollout_call_checks_and_falls_back():
                                in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal)
     wrapper = _FiniteActions(stock, "action")
     assert wrapper.rollout_call() is wrapper
+
+
+def _off_policy_networks(number):
+    from tonic_trl.agents import ddpg
+    torch.manual_seed(0)
+    normalizer = _normalizer(5)
+    return ddpg.actor(5, 2, normalizer).module, ddpg.critics(5, 2, normalizer, number=number).module
+
+
+def _gradients(module, output):
+    module.zero_grad(set_to_none=True)
+    output.square().sum().backward()
+    return [parameter.grad.clone() for parameter in module.parameters()]
+
+
+@pytest.mark.parametrize("number", [1, 2])
+def test_off_policy_networks_called_directly_give_the_same_values_and_gradients(number):
+    actor, critic = _off_policy_networks(number)
+    observations, actions = torch.randn(7, 5) * 4, torch.rand(7, 2) * 2 - 1
+    assert _equal(direct.direct(actor)(observations), actor(observations))
+    for a, b in zip(_gradients(actor, direct.direct(actor)(observations)), _gradients(actor, actor(observations))):
+        assert torch.equal(a, b)
+    expected = critic(observations, actions)
+    assert expected.shape == (number, 7, 1)
+    assert _equal(direct.direct(critic)(observations, actions), expected)
+    for a, b in zip(_gradients(critic, direct.direct(critic)(observations, actions)),
+                    _gradients(critic, critic(observations, actions))):
+        assert torch.equal(a, b)
+    # Member 0 alone, its weights as constants (an actor loss): the same values, no weight gradients.
+    actions.requires_grad_(True)
+    with critic.member(0):
+        value, expected = direct.direct(critic)(observations, actions), critic(observations, actions)
+    assert _equal(value, expected) and value.shape == (1, 7, 1)
+    gradients = torch.autograd.grad(value.sum(), [actions, *critic.parameters()], allow_unused=True)
+    assert torch.equal(gradients[0], torch.autograd.grad(expected.sum(), actions)[0])
+    assert all(gradient is None for gradient in gradients[1:])
+
+
+def test_a_hook_inside_an_ensemble_is_called():
+    _, critic = _off_policy_networks(2)
+    calls = []
+    critic.network.torso[0].register_forward_hook(_counting_hook(calls))
+    observations, actions = torch.randn(3, 5), torch.randn(3, 2)
+    assert _equal(direct.direct(critic)(observations, actions), critic(observations, actions))
+    assert calls == ["StackedLinear", "StackedLinear"]
+
+
+@pytest.mark.parametrize("agent_class", [agents.DDPG, agents.TD3])
+def test_a_loss_in_its_direct_scope_equals_the_loss_outside(agent_class):
+    from tonic_trl import losses
+    agent = agent_class()
+    agent.initialize(Composite(observation=Unbounded((5,))), Bounded(-1.0, 1.0, (2,)), seed=0)
+    loss = agent.loss
+    torch.manual_seed(1)
+    batch = TensorDict({"observation": torch.randn(8, 5), "action": torch.rand(8, 2) * 2 - 1,
+                        "next": {"observation": torch.randn(8, 5), "reward": torch.randn(8, 1),
+                                 "discount": torch.full((8, 1), 0.99)}}, batch_size=[8])
+
+    def evaluate():
+        torch.manual_seed(2)  # TD3's target action noise
+        values = {**loss.critic_loss(batch.clone()), **loss.actor_loss(batch.clone())}
+        total = values["loss_qvalue"] + values["loss_actor"]
+        gradients = torch.autograd.grad(total, [p for p in loss.parameters() if p.requires_grad], allow_unused=True)
+        return values, gradients
+
+    outside, outside_gradients = evaluate()
+    with losses.direct_calls(loss):
+        assert loss.reading(loss.actor_network).module is not loss.actor_network.module  # the direct function
+        inside, inside_gradients = evaluate()
+    assert loss.reading(loss.actor_network).module is loss.actor_network.module  # the module again after it
+    assert outside.keys() == inside.keys() and all(torch.equal(outside[key], inside[key]) for key in outside)
+    assert all((a is None and b is None) or torch.equal(a, b) for a, b in zip(outside_gradients, inside_gradients))
+
+
+@pytest.mark.parametrize("agent_class", [agents.DDPG, agents.TD3])
+def test_exploration_rollout_call_equals_the_exploration_module(agent_class):
+    from tonic_trl import explorations
+    observation_spec, action_spec = Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,))
+    one, two = (agent_class(exploration=explorations.NormalActionNoise(start_steps=4)) for _ in range(2))
+    one.initialize(observation_spec, action_spec, seed=3)
+    two.initialize(observation_spec, action_spec, seed=3)
+    rollout_call = two.policy.rollout_call()
+    assert rollout_call is not two.policy
+    with set_exploration_type(ExplorationType.RANDOM), torch.inference_mode():
+        for _ in range(4):  # uniform actions, then the actor's with noise
+            inputs = _td()
+            assert torch.equal(rollout_call(inputs.clone())["action"], one.policy(inputs.clone())["action"])
+    assert one.policy.steps == two.policy.steps == 16
+    assert torch.equal(one.policy.generator.get_state(), two.policy.generator.get_state())
+
+
+def test_an_actor_or_exploration_with_its_own_forward_is_its_own_rollout_call():
+    from tonic_trl import explorations
+    greedy = models.GreedyActor(nn.Linear(3, 4))
+    assert greedy.rollout_call() is greedy  # GreedyActor's forward is not DeterministicActor's
+
+    class Shifted(explorations.NormalActionNoise):
+        def forward(self, tensordict):
+            return super().forward(tensordict)
+
+    agent = agents.DDPG(exploration=Shifted())
+    agent.initialize(Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,)), seed=0)
+    assert agent.policy.rollout_call() is agent.policy
+    assert agent.model.actor.rollout_call() is not agent.model.actor
+    agent.model.actor.register_forward_hook(lambda module, inputs, output: None)
+    assert agent.model.actor.rollout_call() is agent.model.actor

@@ -16,11 +16,14 @@ Under a deterministic exploration type (tests) every module returns the policy's
 `start_steps=None` means no warm-up at all (MPO).
 """
 
+import functools
+
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import devices, seeding
+from tonic_trl.models import direct
 from tonic_trl.models.policies import without_grad
 
 
@@ -45,15 +48,27 @@ class NoActionNoise(TensorDictModuleBase):
         self.steps = 0
         return self
 
-    @without_grad
     def forward(self, tensordict):
+        return self._act(tensordict, self.policy)
+
+    def rollout_call(self):
+        """A function equivalent to calling this module, for one rollout: the policy's own
+        `rollout_call()` where it has one (see `LeanCollector`), else this module (also where
+        a subclass has its own forward)."""
+        inner = getattr(self.policy, "rollout_call", None)
+        if inner is None or type(self).forward is not NoActionNoise.forward or not direct.callable_directly(self):
+            return self
+        return functools.partial(self._act, policy=inner())
+
+    @without_grad
+    def _act(self, tensordict, policy):
         if exploration_type() not in (ExplorationType.RANDOM, None):
-            return self.policy(tensordict)
+            return policy(tensordict)
         steps, self.steps = self.steps, self.steps + tensordict.numel()
         if self.start_steps is not None and steps <= self.start_steps:
             tensordict.set("action", self.warmup_actions(tensordict))
             return tensordict
-        tensordict = self.policy(tensordict)
+        tensordict = policy(tensordict)
         tensordict.set("action", self.explore(tensordict.get("action"), tensordict, steps))
         return tensordict
 

@@ -19,6 +19,14 @@ window, so start-up and the first update phases are left out.
 - MPO: the first update at 1,000; window 2000-3000 (it samples its policy from
   step 0, so there is no uniform phase to skip).
 
+With `--slices SECONDS` the two libraries' runs of a round share the time instead of
+following each other: both start, each stops itself (SIGSTOP) at its window's first row, and
+then they take turns, SECONDS of running each, until both have ended; each run goes two epochs
+past its window so that neither window ends alone. Only one run computes at any moment, as in
+the sequential rounds, but both windows now span the same minutes of the host, so a slow spell
+of a shared host slows both instead of landing on one side of the ratio. The speeds are per CPU
+second (a stopped process uses none); the wall clock counts the other run's turns.
+
 With `--other CHECKOUT` each round also runs tonic_trl from that checkout (its folder on
 PYTHONPATH) after ours, and reports ours/other per round: a paired A/B of two versions of
 tonic_trl next to Tonic; `--skip-tonic` leaves Tonic out of the rounds.
@@ -34,6 +42,7 @@ import argparse
 import csv
 import os
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -51,6 +60,15 @@ TONIC_CPU_CLOCK = ("_logger = tonic.logger.get_current_logger(); "
                    "(_store('train/cpu_seconds', _time.process_time()), _dump(*a))[1]")
 OURS_CPU_CLOCK = ("trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'): "
                   "{'train/cpu_seconds': _time.process_time()})")
+# For --slices: the same, and the process stops itself after its `rows`-th epoch row.
+TONIC_STOPPING_CLOCK = ("_logger = tonic.logger.get_current_logger(); "
+                        "_logger.dump = lambda *a, _dump=_logger.dump, _store=_logger.store, _time=__import__('time'), "
+                        "_os=__import__('os'), _rows=[]: (_store('train/cpu_seconds', _time.process_time()), _dump(*a), "
+                        "_rows.append(0), len(_rows) == {rows} and _os.kill(_os.getpid(), __import__('signal').SIGSTOP))[1]")
+OURS_STOPPING_CLOCK = ("trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'), "
+                       "_os=__import__('os'), _rows=[]: (_rows.append(0), len(_rows) == {rows} and "
+                       "_os.kill(_os.getpid(), __import__('signal').SIGSTOP), "
+                       "{{'train/cpu_seconds': _time.process_time()}})[-1])")
 
 
 def schedule(agent):
@@ -74,20 +92,24 @@ def agent_arguments(agent, package):
     return f"{replay}, exploration={package}.explorations.{noise}(start_steps=2000)"
 
 
-def commands(library, agent, source):
-    steps, epoch_steps, _, _ = schedule(agent)
+def commands(library, agent, source, sliced=False):
+    steps, epoch_steps, start, _ = schedule(agent)
+    clock = TONIC_CPU_CLOCK if library == "tonic" else OURS_CPU_CLOCK
+    if sliced:
+        steps += 2 * epoch_steps
+        clock = (TONIC_STOPPING_CLOCK if library == "tonic" else OURS_STOPPING_CLOCK).format(rows=start // epoch_steps)
     trainer = f"Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps=10**9, test_episodes=0, show_progress=False)"
     if library == "tonic":
         return [sys.executable, ADAPTER, source, "--threads", "1", "--",
                 "--header", "import tonic.torch", "--agent", f"tonic.torch.agents.{agent}({agent_arguments(agent, 'tonic')})",
                 "--environment", f"tonic.environments.ControlSuite({ENVIRONMENT!r})",
-                "--trainer", f"tonic.{trainer}", "--before_training", TONIC_CPU_CLOCK,
+                "--trainer", f"tonic.{trainer}", "--before_training", clock,
                 "--seed", "0", "--name", f"Tonic-{agent}"]
     return [sys.executable, "-m", "tonic_trl.train",
             "--header", "import torch; torch.set_num_threads(1)",
             "--agent", f"tonic_trl.agents.{agent}({agent_arguments(agent, 'tonic_trl')})",
             "--environment", f"tonic_trl.envs.ControlSuite({ENVIRONMENT!r})",
-            "--trainer", f"tonic_trl.{trainer}", "--before_training", OURS_CPU_CLOCK,
+            "--trainer", f"tonic_trl.{trainer}", "--before_training", clock,
             "--seed", "0", "--name", agent]
 
 
@@ -101,8 +123,9 @@ def window_speed(log_path, start, end):
                  for key in ("train/seconds", "train/cpu_seconds"))
 
 
-def run(library, agent, source, work, checkout=None):
-    """One run of `library` ("tonic" or "ours"); with `checkout`, tonic_trl from that folder."""
+def launch(library, agent, source, work, checkout=None, sliced=False):
+    """Starts one run of `library` ("tonic" or "ours"; with `checkout`, tonic_trl from that
+    folder): (process, its log's path)."""
     folder = os.path.join(work, library if checkout is None else "other")
     name = f"Tonic-{agent}" if library == "tonic" else agent
     shutil.rmtree(os.path.join(folder, ENVIRONMENT, name), ignore_errors=True)
@@ -111,10 +134,55 @@ def run(library, agent, source, work, checkout=None):
     if checkout is not None:
         env["PYTHONPATH"] = os.pathsep.join([os.path.abspath(checkout), *filter(None, [env.get("PYTHONPATH")])])
     with open(os.path.join(folder, f"{agent}.out"), "w") as output:
-        subprocess.run(commands(library, agent, source), cwd=folder, env=env, stdout=output,
-                       stderr=subprocess.STDOUT, check=True)
+        process = subprocess.Popen(commands(library, agent, source, sliced), cwd=folder, env=env,
+                                   stdout=output, stderr=subprocess.STDOUT)
+    return process, os.path.join(folder, ENVIRONMENT, name, "0", "log.csv")
+
+
+def run(library, agent, source, work, checkout=None):
+    """One run, alone: its window's (steps per wall-clock second, steps per CPU second)."""
+    process, log_path = launch(library, agent, source, work, checkout)
+    if process.wait():
+        raise RuntimeError(f"{library} {agent} failed (exit {process.returncode}), see {log_path}")
     _, _, start, end = schedule(agent)
-    return window_speed(os.path.join(folder, ENVIRONMENT, name, "0", "log.csv"), start, end)
+    return window_speed(log_path, start, end)
+
+
+def wait_stopped(process, what):
+    """Waits until `process` stops; False once it has ended (a failure raises)."""
+    _, status = os.waitpid(process.pid, os.WUNTRACED)
+    if os.WIFSTOPPED(status):
+        return True
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode:
+        raise RuntimeError(f"{what} failed (exit {process.returncode})")
+    return False
+
+
+def run_sliced(agent, source, work, slice_seconds, tonic_first):
+    """One round of --slices: Tonic's and ours' windows' steps per CPU second."""
+    runs = {library: launch(library, agent, source, work, sliced=True) for library in ("tonic", "ours")}
+    try:
+        for library, (process, _) in runs.items():
+            if not wait_stopped(process, f"{library} {agent}"):
+                raise RuntimeError(f"{library} {agent} ended before its window")
+        turns = ["tonic", "ours"] if tonic_first else ["ours", "tonic"]
+        while turns:
+            for library in list(turns):
+                process = runs[library][0]
+                os.kill(process.pid, signal.SIGCONT)
+                time.sleep(slice_seconds)
+                os.kill(process.pid, signal.SIGSTOP)
+                if not wait_stopped(process, f"{library} {agent}"):
+                    turns.remove(library)
+    finally:
+        for process, _ in runs.values():
+            if process.returncode is None:
+                process.kill()
+                os.kill(process.pid, signal.SIGCONT)
+                process.wait()
+    _, _, start, end = schedule(agent)
+    return tuple(window_speed(runs[library][1], start, end)[1] for library in ("tonic", "ours"))
 
 
 def main(argv=None):
@@ -125,7 +193,11 @@ def main(argv=None):
     parser.add_argument("--work", default=os.path.join("benchmark", "runs", "speed_walker"))
     parser.add_argument("--other", help="another tonic_trl checkout, run after ours in each round")
     parser.add_argument("--skip-tonic", action="store_true", help="run only ours (and --other)")
+    parser.add_argument("--slices", type=float, metavar="SECONDS",
+                        help="run each round's two libraries in turns of SECONDS (CPU-time speeds only)")
     args = parser.parse_args(argv)
+    if args.slices is not None and (args.other or args.skip_tonic or args.slices <= 0):
+        parser.error("--slices takes a positive number of seconds, and neither --other nor --skip-tonic")
     source, work = os.path.abspath(args.source), os.path.abspath(args.work)
     print(f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, {ENVIRONMENT}, one thread, "
           f"{args.rounds} rounds (Tonic, ours{', other' if args.other else ''}), env steps/s over each agent's window", flush=True)
@@ -133,6 +205,12 @@ def main(argv=None):
     for agent in args.agents:
         wall, cpu, other_wall, other_cpu = [], [], [], []
         for round_index in range(args.rounds):
+            if args.slices:
+                tonic, ours = run_sliced(agent, source, work, args.slices, tonic_first=round_index % 2 == 0)
+                cpu.append(ours / tonic)
+                print(f"{agent:5s} round {round_index}: steps per CPU second, in turns of {args.slices:g} s: "
+                      f"ours {ours:6.1f} | Tonic {tonic:6.1f}, ours/Tonic {cpu[-1]:4.2f}", flush=True)
+                continue
             tonic = None if args.skip_tonic else run("tonic", agent, source, work)
             ours = run("ours", agent, source, work)
             line = f"{agent:5s} round {round_index}: steps/s wall, per CPU second: ours {ours[0]:6.1f}, {ours[1]:6.1f}"
@@ -152,6 +230,12 @@ def main(argv=None):
             paired.append((agent, other_wall, other_cpu))
     for title, rows in (("ours/Tonic", summary), (f"ours/other ({args.other})", paired)):
         if not rows:
+            continue
+        if args.slices:  # (CPU time only)
+            print(f"\n| agent | CPU-time ratios per round ({title}, in turns of {args.slices:g} s) | median |")
+            print("|---|---|---|")
+            for agent, _, cpu in rows:
+                print(f"| {agent} | {', '.join(f'{ratio:.3f}' for ratio in cpu)} | {statistics.median(cpu):.3f} |")
             continue
         print(f"\n| agent | wall-clock ratios per round ({title}) | median | CPU-time ratios | median |")
         print("|---|---|---|---|---|")

@@ -107,7 +107,8 @@ class DDPG(Agent):
     def _update_phase(self):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
-        with normalizers.fixed(self.normalizer):  # each batch's observations normalized once, not at each network
+        # Each batch's observations normalized once, not at each network; the networks called directly.
+        with normalizers.fixed(self.normalizer), losses.direct_calls(self.loss):
             for index, batch in enumerate(self.replay.batches()):
                 infos = {"critic": self._critic_step(batch)}
                 self.replay.update_priority(batch)  # the critic loss wrote the TD errors

@@ -2,7 +2,7 @@
 
 Each agent issue appends its imports here."""
 
-from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss, OnPolicyLoss  # noqa: E402
+from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss, OnPolicyLoss, direct_calls  # noqa: E402
 from tonic_trl.losses.policy_gradient import ClippedRatioLoss, StochasticPolicyGradientLoss  # noqa: E402
 from tonic_trl.losses.trpo import ConjugateGradient, TRPOLoss  # noqa: E402
 from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss  # noqa: E402

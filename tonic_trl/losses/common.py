@@ -22,6 +22,7 @@ from torch import nn
 from torch.nn import functional
 from torchrl.objectives import LossModule
 
+from tonic_trl.models import direct
 from tonic_trl.models.ensemble import Ensemble
 from tonic_trl.models.policies import DeterministicActor, GaussianActor
 
@@ -48,12 +49,14 @@ def _evaluate_on_tensordict(network, inputs, out_key):
 class _Reading:
     """How a loss reads one network, decided once per network object (`OffPolicyLoss.reading`):
     a plain TensorDictModule's module is called on the batch's entries by its in_keys (what
-    `evaluate` does, without its per-call checks and dict of inputs); anything else goes
-    through `evaluate`'s TensorDict path."""
+    `evaluate` does, without its per-call checks and dict of inputs), with `direct_calls`
+    through its `models.direct` function; anything else goes through `evaluate`'s TensorDict path."""
 
-    def __init__(self, network):
+    def __init__(self, network, direct_calls=False):
         self.network, self.in_keys = network, tuple(network.in_keys)
         self.module = network.module if _is_plain(network) else None
+        if self.module is not None and direct_calls:
+            self.module = direct.direct(self.module)
         self.stacked = OffPolicyLoss._stacked(network)
 
     def __call__(self, tensordict, out_key, replaced_key=None, replaced=None):
@@ -62,6 +65,12 @@ class _Reading:
         if self.module is not None:
             return self.module(*arguments)
         return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
+
+
+def direct_calls(loss):
+    """`loss.direct_calls()` for a loss that has it (the off-policy ones), else nothing."""
+    scope = getattr(loss, "direct_calls", None)
+    return contextlib.nullcontext() if scope is None else scope()
 
 
 def inputs(network, tensordict, **replaced):
@@ -237,11 +246,25 @@ class OffPolicyLoss(ActorCriticLoss):
 
     def reading(self, network):
         """`network`'s `_Reading`, kept for that network object (a network put in place of
-        another gets its own)."""
-        reading = self._readings.get(id(network))
+        another gets its own), and inside `direct_calls()` for that scope."""
+        scoped = self.__dict__.get("_direct_readings")
+        readings = self._readings if scoped is None else scoped
+        reading = readings.get(id(network))
         if reading is None or reading.network is not network:
-            reading = self._readings[id(network)] = _Reading(network)
+            reading = readings[id(network)] = _Reading(network, direct_calls=scoped is not None)
         return reading
+
+    @contextlib.contextmanager
+    def direct_calls(self):
+        """A scope (an agent's update phase) in which the networks' modules are called through
+        `models.direct` functions, built at their first use in the scope: the same torch calls
+        without nn.Module's call machinery, a few percent of a batch at Tonic's sizes. A hook
+        registered inside the scope takes effect at the next one."""
+        self.__dict__["_direct_readings"] = {}
+        try:
+            yield self
+        finally:
+            self.__dict__.pop("_direct_readings", None)
 
     def action(self, tensordict, target=False):
         actor = self.target_actor_network if target else self.actor_network

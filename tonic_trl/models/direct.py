@@ -4,17 +4,22 @@ In on-policy collection an acting step runs a 64x64 MLP on one observation, and 
 nn.Module call (hook checks, two Python frames, the attribute lookups of the weights) costs
 about as much as the arithmetic it wraps (benchmark/results/speed_ppo.md). `direct(network)`
 gives a function equivalent to `network(*inputs)` that runs the same torch calls in the
-same order: the containers whose forward is known (`Network`, a plain `ObservationEncoder`,
-`nn.Sequential`, the on-policy Gaussian head's loc layer) are flattened, `nn.Linear` /
+same order: the containers whose forward is known (`Network`, a plain `ObservationEncoder`
+or `ObservationActionEncoder`, `nn.Sequential`, the heads over one Linear, an `Ensemble`'s
+stacked network, the on-policy Gaussian head's loc layer) are flattened, `nn.Linear` /
 `nn.Tanh` / `nn.ReLU` become the functional call their forward makes, and any other module
 is called through its own forward.
+
+The off-policy losses call their networks this way inside an update phase
+(`OffPolicyLoss.direct_calls`, built at each phase's start), where a batch evaluates about
+50 modules.
 
 Skipping a module's `__call__` is exact only while it has no hooks (and is not compiled,
 traced or given an instance-level forward): a module that has any is called as a module,
 and so is everything while global module hooks exist. The function reads the modules as
 they are when it is built (hooks, parts, parameter objects), so it is built again for each
-rollout (`GaussianActor.rollout_call`): a hook added between rollouts takes effect at the
-next one. The hook checks read torch's private hook registries (`_forward_hooks`, ...):
+rollout (`GaussianActor.rollout_call`) and each update phase: a hook added between them takes
+effect at the next one. The hook checks read torch's private hook registries (`_forward_hooks`, ...):
 this module is the one place that does; tests/test_direct.py checks the equivalence and
 the fallbacks.
 """
@@ -26,8 +31,10 @@ from torch import nn
 from torch.nn import functional
 from torch.nn.modules import module as torch_module
 
-from tonic_trl.models.heads import DetachedScaleGaussianPolicyHead
-from tonic_trl.models.networks import Network, ObservationEncoder
+from tonic_trl.models.ensemble import Ensemble
+from tonic_trl.models.heads import (DeterministicPolicyHead, DetachedScaleGaussianPolicyHead, DistributionalValueHead,
+                                    ValueHead)
+from tonic_trl.models.networks import Network, ObservationActionEncoder, ObservationEncoder
 
 
 def global_hooks():
@@ -74,6 +81,15 @@ def _steps(module):
         return [_identity] if module.normalizer is None else _steps(module.normalizer)
     if kind is nn.Sequential:
         return [step for layer in module for step in _steps(layer)] if len(module) else [module]
+    if kind is ObservationActionEncoder and module.keys is None:
+        encode = _identity if module.normalizer is None else direct(module.normalizer)
+        return [lambda observation, action: torch.cat([encode(observation), action], -1)]
+    if kind is Ensemble:
+        return [functools.partial(module.evaluate, direct(module.network))]
+    if kind in (ValueHead, DistributionalValueHead):
+        return _steps(module.linear)
+    if kind is DeterministicPolicyHead:
+        return _steps(module.linear) + [torch.tanh]
     if kind is DetachedScaleGaussianPolicyHead:
         return _steps(module.loc_layer) + [torch.tanh, module.with_scale]
     if kind is nn.Linear:

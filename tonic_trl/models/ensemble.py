@@ -65,15 +65,20 @@ class Ensemble(nn.Module):
         self._stacked = [module for module in self.network.modules() if isinstance(module, StackedLinear)]
 
     def forward(self, *inputs):
+        return self.evaluate(self.network, *inputs)
+
+    def evaluate(self, network, *inputs):
+        """The forward with `network` (the stacked network, or a function equal to it:
+        `models.direct`) evaluating the flattened inputs."""
         first = inputs[0]
         tensor = isinstance(first, torch.Tensor)  # else a dict observation: a TensorDict of batch [*batch]
         if tensor and first.dim() == 2:  # [B, d]: no reshaping needed
-            return self.network(*inputs)
+            return network(*inputs)
         batch = first.shape[:-1] if tensor else first.batch_size
         if len(batch) == 1:
-            return self.network(*inputs)
-        outputs = self.network(*(value.reshape(-1, value.shape[-1]) if isinstance(value, torch.Tensor)
-                                 else value.reshape(-1) for value in inputs))
+            return network(*inputs)
+        outputs = network(*(value.reshape(-1, value.shape[-1]) if isinstance(value, torch.Tensor)
+                            else value.reshape(-1) for value in inputs))
         return outputs.reshape(outputs.shape[0], *batch, outputs.shape[-1])
 
     @contextlib.contextmanager

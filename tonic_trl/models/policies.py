@@ -41,7 +41,18 @@ class DeterministicActor(TensorDictModule):
         super().__init__(network, in_keys=list(in_keys), out_keys=list(out_keys))
 
     def forward(self, tensordict, *args, **kwargs):
-        tensordict.set(self.out_keys[0], self.module(*(tensordict.get(key) for key in self.in_keys)))
+        return self._act(tensordict, self.module)
+
+    def rollout_call(self):
+        """A function equivalent to calling the actor, for one rollout: its network called
+        directly (`models.direct`), or the actor itself where it has hooks or another forward
+        (a subclass's)."""
+        if type(self).forward is not DeterministicActor.forward or not direct.callable_directly(self):
+            return self
+        return functools.partial(self._act, network=direct.direct(self.module))
+
+    def _act(self, tensordict, network):
+        tensordict.set(self.out_keys[0], network(*(tensordict.get(key) for key in self.in_keys)))
         return tensordict
 
 
