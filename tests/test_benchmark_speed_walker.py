@@ -62,3 +62,10 @@ def test_a_run_that_fails_before_its_window_is_reported(tmp_path, monkeypatch):
                         lambda library, agent, source, sliced=False: [sys.executable, "-c", "raise SystemExit(3)"])
     with pytest.raises(RuntimeError, match="tonic DDPG failed"):
         speed_walker.run_sliced("DDPG", "unused", str(tmp_path), 0.05, tonic_first=True)
+
+
+def test_sliced_rounds_are_summarized(monkeypatch, capsys, tmp_path):
+    speeds = iter([(100.0, 120.0), (100.0, 130.0), (100.0, 150.0)])
+    monkeypatch.setattr(speed_walker, "run_sliced", lambda *args, **kwargs: next(speeds))
+    speed_walker.main(["unused", "--agents", "DDPG", "--rounds", "3", "--slices", "1", "--work", str(tmp_path)])
+    assert "| DDPG | 1.200, 1.300, 1.500 | 1.300 |" in capsys.readouterr().out

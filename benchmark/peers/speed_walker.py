@@ -224,7 +224,7 @@ def main(argv=None):
                 other_cpu.append(ours[1] / other[1])
                 line += f" | other {other[0]:6.1f}, {other[1]:6.1f}, ours/other {other_wall[-1]:5.3f}, {other_cpu[-1]:5.3f}"
             print(line, flush=True)
-        if wall:
+        if cpu:
             summary.append((agent, wall, cpu))
         if other_wall:
             paired.append((agent, other_wall, other_cpu))
