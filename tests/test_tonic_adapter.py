@@ -18,6 +18,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 import tonic_trl  # before any test installs Tonic's stand-in gym, which torchrl's import would trip on
 from benchmark.peers import raw_actor, tonic_v03
 from tonic_trl import normalizers
+from tonic_trl.agents import a2c
 from tonic_trl.models import policies
 
 
@@ -226,3 +227,13 @@ def test_sac_batch_update_equals_tonics_from_the_same_state(monkeypatch):
         torch.testing.assert_close(ours_weight, theirs_weight, rtol=0, atol=1e-6)
     losses, _ = update(None)  # the default: our actor reads normalized observations
     assert abs(losses[1][1] - losses[1][0]) > 1e-3
+
+
+def test_the_raw_actor_ppo_model_is_the_default_but_for_the_actor_input():
+    torch.manual_seed(0)
+    default = a2c.default_model(17, 6)
+    torch.manual_seed(0)
+    raw = raw_actor.ppo_model(17, 6)
+    assert all(torch.equal(a, b) for a, b in zip(default.parameters(), raw.parameters()))
+    assert raw.actor.network.encoder.normalizer is None
+    assert raw.critic.module.encoder.normalizer is raw.observation_normalizer is not None
