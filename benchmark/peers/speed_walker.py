@@ -178,8 +178,7 @@ def run_sliced(agent, source, work, slice_seconds, tonic_first):
     finally:
         for process, _ in runs.values():
             if process.returncode is None:
-                process.kill()
-                os.kill(process.pid, signal.SIGCONT)
+                process.kill()  # (SIGKILL ends a stopped process too)
                 process.wait()
     _, _, start, end = schedule(agent)
     return tuple(window_speed(runs[library][1], start, end)[1] for library in ("tonic", "ours"))
