@@ -265,3 +265,13 @@ def test_an_actor_or_exploration_with_its_own_forward_is_its_own_rollout_call():
     assert agent.model.actor.rollout_call() is not agent.model.actor
     agent.model.actor.register_forward_hook(lambda module, inputs, output: None)
     assert agent.model.actor.rollout_call() is agent.model.actor
+
+
+def test_the_direct_scope_is_nothing_when_not_enabled_or_for_another_loss():
+    from tonic_trl import losses
+    agent = agents.DDPG()
+    agent.initialize(Composite(observation=Unbounded((5,))), Bounded(-1.0, 1.0, (2,)), seed=0)
+    with losses.direct_calls(agent.loss, enabled=False):  # (a compiled agent's phase)
+        assert agent.loss.reading(agent.loss.actor_network).module is agent.loss.actor_network.module
+    with losses.direct_calls(nn.Linear(2, 2)):  # a loss without the scope
+        pass

@@ -108,7 +108,7 @@ class DDPG(Agent):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
         # Each batch's observations normalized once, not at each network; the networks called directly.
-        with normalizers.fixed(self.normalizer), losses.direct_calls(self.loss):
+        with normalizers.fixed(self.normalizer), losses.direct_calls(self.loss, enabled=not self.compile):
             for index, batch in enumerate(self.replay.batches()):
                 infos = {"critic": self._critic_step(batch)}
                 self.replay.update_priority(batch)  # the critic loss wrote the TD errors

@@ -67,9 +67,10 @@ class _Reading:
         return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
 
 
-def direct_calls(loss):
-    """`loss.direct_calls()` for a loss that has it (the off-policy ones), else nothing."""
-    scope = getattr(loss, "direct_calls", None)
+def direct_calls(loss, enabled=True):
+    """`loss.direct_calls()` for a loss that has it (the off-policy ones) when `enabled`, else
+    nothing (a compiled loss has no module calls to skip, and a new scope would retrace it)."""
+    scope = getattr(loss, "direct_calls", None) if enabled else None
     return contextlib.nullcontext() if scope is None else scope()
 
 
@@ -258,8 +259,8 @@ class OffPolicyLoss(ActorCriticLoss):
     def direct_calls(self):
         """A scope (an agent's update phase) in which the networks' modules are called through
         `models.direct` functions, built at their first use in the scope: the same torch calls
-        without nn.Module's call machinery, a few percent of a batch at Tonic's sizes. A hook
-        registered inside the scope takes effect at the next one."""
+        without nn.Module's call machinery. A hook registered inside the scope takes effect at
+        the next one."""
         self.__dict__["_direct_readings"] = {}
         try:
             yield self
