@@ -69,3 +69,24 @@ def test_sliced_rounds_are_summarized(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(speed_walker, "run_sliced", lambda *args, **kwargs: next(speeds))
     speed_walker.main(["unused", "--agents", "DDPG", "--rounds", "3", "--slices", "1", "--work", str(tmp_path)])
     assert "| DDPG | 1.200, 1.300, 1.500 | 1.300 |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("stop_after", [None, 3])
+def test_the_cpu_clocks_log_cpu_time_at_each_row(stop_after):
+    # Our trainer's hook: each epoch row gets the CPU time (before the stop's row: no stop).
+    hooks = []
+    trainer = type("Trainer", (), {"register_hook": lambda self, point, hook: hooks.append((point, hook))})()
+    exec(speed_walker.cpu_clock("ours", stop_after), {"trainer": trainer})
+    (point, hook), = hooks
+    assert point == "epoch_end"
+    rows = [hook(trainer) for _ in range(2)]
+    assert [set(row) for row in rows] == [{"train/cpu_seconds"}] * 2 and rows[0]["train/cpu_seconds"] > 0
+    # Tonic's logger: the CPU time is stored before each row is dumped.
+    stored, dumped = [], []
+    logger = type("Logger", (), {"store": lambda self, key, value: stored.append(key),
+                                 "dump": lambda self: dumped.append(list(stored))})()
+    tonic = type("Tonic", (), {"logger": type("Module", (), {"get_current_logger": staticmethod(lambda: logger)})})
+    exec(speed_walker.cpu_clock("tonic", stop_after), {"tonic": tonic})
+    logger.dump()
+    logger.dump()
+    assert dumped == [["train/cpu_seconds"], ["train/cpu_seconds", "train/cpu_seconds"]]

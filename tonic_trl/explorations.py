@@ -16,8 +16,6 @@ Under a deterministic exploration type (tests) every module returns the policy's
 `start_steps=None` means no warm-up at all (MPO).
 """
 
-import functools
-
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
@@ -55,10 +53,9 @@ class NoActionNoise(TensorDictModuleBase):
         """A function equivalent to calling this module, for one rollout: the policy's own
         `rollout_call()` where it has one (see `LeanCollector`), else this module (also where
         a subclass has its own forward)."""
-        inner = getattr(self.policy, "rollout_call", None)
-        if inner is None or type(self).forward is not NoActionNoise.forward or not direct.callable_directly(self):
+        if type(self).forward is not NoActionNoise.forward:
             return self
-        return functools.partial(self._act, policy=inner())
+        return direct.rollout_call_around(self, self.policy, self._act)
 
     @without_grad
     def _act(self, tensordict, policy):

@@ -30,16 +30,15 @@ class _FiniteActions(TensorDictModuleBase):
         self.active = True
 
     def forward(self, tensordict):
-        return self._checked(self.policy(tensordict))
+        return self._act(tensordict, self.policy)
 
     def rollout_call(self):
         """A function equivalent to calling this module, for one rollout: the policy's own
         `rollout_call()` where it has one (see `LeanCollector`), then the check."""
-        inner = getattr(self.policy, "rollout_call", None)
-        if inner is None or not direct.callable_directly(self):
-            return self
-        policy = inner()
-        return lambda tensordict: self._checked(policy(tensordict))
+        return direct.rollout_call_around(self, self.policy, self._act)
+
+    def _act(self, tensordict, policy):
+        return self._checked(policy(tensordict))
 
     def _checked(self, tensordict):
         if self.active and not _all_finite(tensordict.get("action")):

@@ -55,20 +55,20 @@ ENVIRONMENT = "walker-walk"
 # Both log the process's CPU time (time.process_time) in each epoch row, as train/cpu_seconds,
 # by observing the logger: nothing in either loop changes. On a shared host the CPU time a
 # process used is a steadier measure of its work than the wall clock.
-TONIC_CPU_CLOCK = ("_logger = tonic.logger.get_current_logger(); "
-                   "_logger.dump = lambda *a, _dump=_logger.dump, _store=_logger.store, _time=__import__('time'): "
-                   "(_store('train/cpu_seconds', _time.process_time()), _dump(*a))[1]")
-OURS_CPU_CLOCK = ("trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'): "
-                  "{'train/cpu_seconds': _time.process_time()})")
-# For --slices: the same, and the process stops itself after its `rows`-th epoch row.
-TONIC_STOPPING_CLOCK = ("_logger = tonic.logger.get_current_logger(); "
-                        "_logger.dump = lambda *a, _dump=_logger.dump, _store=_logger.store, _time=__import__('time'), "
-                        "_os=__import__('os'), _rows=[]: (_store('train/cpu_seconds', _time.process_time()), _dump(*a), "
-                        "_rows.append(0), len(_rows) == {rows} and _os.kill(_os.getpid(), __import__('signal').SIGSTOP))[1]")
-OURS_STOPPING_CLOCK = ("trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'), "
-                       "_os=__import__('os'), _rows=[]: (_rows.append(0), len(_rows) == {rows} and "
-                       "_os.kill(_os.getpid(), __import__('signal').SIGSTOP), "
-                       "{{'train/cpu_seconds': _time.process_time()}})[-1])")
+def cpu_clock(library, stop_after=None):
+    """The --before_training snippet that logs the CPU time at each epoch row; with
+    `stop_after` (--slices), the process also stops itself (SIGSTOP) after that many rows."""
+    stop, state = "", ""
+    if stop_after is not None:
+        state = ", _os=__import__('os'), _rows=[]"
+        stop = (f", _rows.append(0), len(_rows) == {stop_after} and "
+                "_os.kill(_os.getpid(), __import__('signal').SIGSTOP)")
+    if library == "tonic":
+        return ("_logger = tonic.logger.get_current_logger(); "
+                f"_logger.dump = lambda *a, _dump=_logger.dump, _store=_logger.store, _time=__import__('time'){state}: "
+                f"(_store('train/cpu_seconds', _time.process_time()), _dump(*a){stop})[1]")
+    return (f"trainer.register_hook('epoch_end', lambda trainer, _time=__import__('time'){state}: "
+            f"({{'train/cpu_seconds': _time.process_time()}}{stop},)[0])")
 
 
 def schedule(agent):
@@ -94,10 +94,9 @@ def agent_arguments(agent, package):
 
 def commands(library, agent, source, sliced=False):
     steps, epoch_steps, start, _ = schedule(agent)
-    clock = TONIC_CPU_CLOCK if library == "tonic" else OURS_CPU_CLOCK
+    clock = cpu_clock(library, start // epoch_steps if sliced else None)
     if sliced:
         steps += 2 * epoch_steps
-        clock = (TONIC_STOPPING_CLOCK if library == "tonic" else OURS_STOPPING_CLOCK).format(rows=start // epoch_steps)
     trainer = f"Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps=10**9, test_episodes=0, show_progress=False)"
     if library == "tonic":
         return [sys.executable, ADAPTER, source, "--threads", "1", "--",

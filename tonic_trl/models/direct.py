@@ -50,6 +50,17 @@ def callable_directly(module):
                 or "forward" in vars(module) or global_hooks() or torch._C._get_tracing_state())
 
 
+def rollout_call_around(module, policy, act):
+    """The rollout call of a module whose forward is `act(tensordict, policy)` around its
+    `policy` (an exploration, the trainer's check): `act` with the policy's own
+    `rollout_call()` (see `LeanCollector`), or the module itself where the policy has none or
+    the module has hooks."""
+    inner = getattr(policy, "rollout_call", None)
+    if inner is None or not callable_directly(module):
+        return module
+    return functools.partial(act, policy=inner())
+
+
 def direct(network):
     """A function equivalent to calling `network` (see the module docstring)."""
     steps = _steps(network)
