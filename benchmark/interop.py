@@ -13,10 +13,16 @@ Off-policy: 1,000 random steps, then batches of 50 env steps each followed by 50
 (batch 256, Adam 3e-4, tau 0.005); TD4 updates its actor and targets every 2nd batch and
 explores with N(0, 0.1). PPO: Tonic's schedule (segments of 4,096 steps, 80 full-batch
 iterations, Adam 3e-4 / 1e-3, KL stop at 0.015) with TorchRL's GAE (0.99, 0.97). Every
-`--eval` steps, the mean score of 5 deterministic test episodes is printed as CSV.
+`--eval` steps, the mean score of 5 deterministic test episodes is printed and appended to
+`benchmark/data/<env>/interop-<LOSS>/<seed>/log.csv` (columns as a tonic_trl run's, so
+`python -m tonic_trl.plot` reads them), next to a config.yaml naming the command, commit and
+versions. `benchmark/report_interop.py` writes results/interop.md from those logs.
 """
 
 import argparse
+import os
+import subprocess
+import sys
 import time
 
 import torch
@@ -64,7 +70,42 @@ def evaluate(env, policy, episodes=5):
     return sum(scores) / len(scores)
 
 
-def off_policy(name, seed, steps, every):
+ENVIRONMENTS = {"sac": "Pendulum-v1", "td4": "Pendulum-v1", "mpo": "Pendulum-v1", "ppo": "InvertedPendulum-v5"}
+COLUMNS = ("train/steps", "test/episode_score/mean", "train/seconds")
+
+
+class Log:
+    """log.csv rows (a tonic_trl run's column names), each flushed as it is written."""
+
+    def __init__(self, folder, command):
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, "log.csv")
+        if os.path.exists(path):
+            raise SystemExit(f"{path} exists: remove it to record this run again")
+        self._write_config(folder, command)
+        self.file = open(path, "w")
+        self.file.write(",".join(COLUMNS) + "\n")
+        self.file.flush()
+
+    @staticmethod
+    def _write_config(folder, command):
+        import tensordict
+        import torchrl
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        lines = [f"command: {command!r}", f"commit: {commit or 'unknown'}", f"torch: {torch.__version__}",
+                 f"torchrl: {torchrl.__version__}", f"tensordict: {tensordict.__version__}"]
+        temporary = os.path.join(folder, "config.yaml.tmp")
+        with open(temporary, "w") as file:
+            file.write("\n".join(lines) + "\n")
+        os.replace(temporary, os.path.join(folder, "config.yaml"))
+
+    def row(self, steps, score, seconds):
+        print(f"{steps},{score:.1f},{seconds:.0f}", flush=True)
+        self.file.write(f"{steps},{score},{seconds}\n")
+        self.file.flush()
+
+
+def off_policy(name, seed, steps, every, log):
     env, test_env = make_env("Pendulum-v1", seed), make_env("Pendulum-v1", seed + 1000)
     observations, actions = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     if name == "sac":
@@ -101,7 +142,7 @@ def off_policy(name, seed, steps, every):
                          sum(value for key, value in terms.items() if key.startswith("loss_")))
                     updater.step()
         if done % every == 0:
-            print(f"{done},{evaluate(test_env, actor):.1f},{time.time() - start:.0f}", flush=True)
+            log.row(done, evaluate(test_env, actor), time.time() - start)
     collector.shutdown()
 
 
@@ -113,7 +154,7 @@ def step(optimizers, loss):
         optimizer.step()
 
 
-def ppo(seed, steps, every, segment=4096):
+def ppo(seed, steps, every, log, segment=4096):
     env, test_env = make_env("InvertedPendulum-v5", seed), make_env("InvertedPendulum-v5", seed + 1000)
     observations, actions = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     actor = gaussian_actor(observations, actions, 64, IndependentNormal, nn.Tanh, bounded_loc=True)
@@ -138,7 +179,7 @@ def ppo(seed, steps, every, segment=4096):
             step([critic_optimizer], loss.critic_loss(batch)["loss_critic"])
         if done >= next_eval:
             next_eval += every
-            print(f"{done},{evaluate(test_env, actor):.1f},{time.time() - start:.0f}", flush=True)
+            log.row(done, evaluate(test_env, actor), time.time() - start)
     collector.shutdown()
 
 
@@ -149,14 +190,18 @@ def main():
     parser.add_argument("--steps", type=int)
     parser.add_argument("--eval", type=int)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--root", default=os.path.join(os.path.dirname(__file__), "data"),
+                        help="the logs go to ROOT/<env>/interop-<LOSS>/<seed>/ (default: benchmark/data)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    print("steps,score,seconds", flush=True)
+    folder = os.path.join(args.root, ENVIRONMENTS[args.loss], f"interop-{args.loss.upper()}", str(args.seed))
+    log = Log(folder, " ".join(["python -m benchmark.interop", *sys.argv[1:]]))
+    print(",".join(COLUMNS), flush=True)
     if args.loss == "ppo":
-        ppo(args.seed, args.steps or 300000, args.eval or 20000)
+        ppo(args.seed, args.steps or 300000, args.eval or 20000, log)
     else:
-        off_policy(args.loss, args.seed, args.steps or 30000, args.eval or 2000)
+        off_policy(args.loss, args.seed, args.steps or 30000, args.eval or 2000, log)
 
 
 if __name__ == "__main__":
