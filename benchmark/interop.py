@@ -16,7 +16,7 @@ iterations, Adam 3e-4 / 1e-3, KL stop at 0.015) with TorchRL's GAE (0.99, 0.97).
 `--eval` steps, the mean score of 5 deterministic test episodes is printed and appended to
 `benchmark/data/<env>/interop-<LOSS>/<seed>/log.csv` (columns as a tonic_trl run's, so
 `python -m tonic_trl.plot` reads them), next to a config.yaml naming the command, commit and
-versions. `benchmark/report_interop.py` writes results/interop.md from those logs.
+versions. `python -m benchmark.report interop --write` writes results/interop.md from them.
 """
 
 import argparse
