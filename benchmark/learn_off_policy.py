@@ -1,11 +1,11 @@
 """Learning benchmark of the off-policy deterministic agents (DDPG, TD3, D4PG, TD4).
 
     python benchmark/learn_off_policy.py run [--root /tmp/runs/learn_off_policy] [--only pendulum|cartpole]
-    python benchmark/learn_off_policy.py report [--root benchmark/data] > report.md
 
 `run` trains every (task, agent, seed) one after the other with `python -m tonic_trl.train`
-at nice 10 and one torch thread, skipping runs whose log already reaches the last step;
-`report` prints the test-score curves (mean over 5 test episodes per epoch) as tables.
+at nice 10 and one torch thread, skipping runs whose log already reaches the last step. The
+shipped runs are in benchmark/data; `python -m benchmark.report learning_off_policy --write`
+writes their page.
 
 - Pendulum-v1, 30k steps, 3 seeds, a short schedule: the first update phase at 1,000
   steps and uniform actions until 1,000 steps (instead of Tonic's 10,000 and 20,000).
@@ -85,53 +85,10 @@ def run(root, only):
             subprocess.run(command(task, agent, seed), cwd=root, stdout=out, stderr=subprocess.STDOUT, check=False)
 
 
-def report(root):
-    print("# Learning: off-policy deterministic agents\n")
-    print("Produced by `python benchmark/learn_off_policy.py run` then `report` (see its docstring).")
-    print("Each cell is the mean test score over 5 deterministic test episodes at the end of an epoch;")
-    print("steps are env steps. One torch thread per run, 2-core CPU shared with other jobs.\n")
-    for task, spec in TASKS.items():
-        print(f"## {spec['name']}\n")
-        agents = list(spec["seeds"])
-        print("Commands (run in the run root; `--seed S` for each seed):\n")
-        for agent in agents:
-            print("```\n" + " ".join(f'"{part}"' if (" " in part or "(" in part) else part
-                                    for part in command(task, agent, 0)[3:]).replace(sys.executable, "python") +
-                  "\n```")
-        columns, table = [], {}
-        for _, agent, seed, path in (run_ for run_ in runs(task)):
-            rows = read_log(os.path.join(root, path))
-            columns.append(f"{agent} s{seed}")
-            for row in rows:
-                score = float(row["test/episode_score/mean"])
-                table.setdefault(int(float(row["train/steps"])), {})[columns[-1]] = score
-        print("\n| steps | " + " | ".join(columns) + " |")
-        print("|---" * (len(columns) + 1) + "|")
-        for steps in sorted(table):
-            cells = [f"{table[steps][column]:.0f}" if column in table[steps] else "" for column in columns]
-            print(f"| {steps} | " + " | ".join(cells) + " |")
-        print("\nSummary (target: mean test score >= "
-              f"{spec['target']} within {spec['steps']:,} steps):\n")
-        print("| run | final score | best score | first epoch at target | seconds | steps/s |")
-        print("|---|---|---|---|---|---|")
-        for _, agent, seed, path in runs(task):
-            rows = read_log(os.path.join(root, path))
-            if not rows:
-                print(f"| {agent} s{seed} | not run | | | | |")
-                continue
-            scores = [float(row["test/episode_score/mean"]) for row in rows]
-            reached = [int(float(row["train/steps"])) for row, score in zip(rows, scores) if score >= spec["target"]]
-            seconds = float(rows[-1]["train/seconds"])
-            steps = float(rows[-1]["train/steps"])
-            print(f"| {agent} s{seed} | {scores[-1]:.0f} | {max(scores):.0f} | "
-                  f"{reached[0] if reached else 'not reached'} | {seconds:.0f} | {steps / seconds:.0f} |")
-        print()
-
-
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=["run", "report"])
+    parser.add_argument("action", choices=["run"])
     parser.add_argument("--root", default="/tmp/runs/learn_off_policy")
     parser.add_argument("--only", choices=list(TASKS))
     args = parser.parse_args()
-    run(args.root, args.only) if args.action == "run" else report(args.root)
+    run(args.root, args.only)

@@ -5,7 +5,6 @@
     nice -n 10 python benchmark/learn_sac_mpo.py run cheetah --root /tmp/sac_mpo_runs
     nice -n 10 python benchmark/learn_sac_mpo.py run cheetah-sb3 --root /tmp/sac_mpo_runs
     nice -n 10 python benchmark/learn_sac_mpo.py run cheetah-sb3-matched --seeds 0 1 2 3 4 --root /tmp/sac_mpo_runs
-    python benchmark/learn_sac_mpo.py report --root /tmp/sac_mpo_runs --output benchmark/results/learning_sac_mpo.md
 
 Experiments (each run one thread, one at a time per `run` call; finished runs are skipped):
 - pendulum: SAC and MPO on Pendulum-v1, seeds 0-2, 30k steps, with a short warm-up: the
@@ -19,12 +18,13 @@ Experiments (each run one thread, one at a time per `run` call; finished runs ar
   Stable-Baselines3 SAC with its defaults, the same budget and seed, tested the same way
   (5 deterministic episodes every 10k steps on a separate env). cheetah-sb3-matched: SB3 SAC
   set as close to Tonic's SAC as SB3 allows (see `matched_sb3_sac`), seeds 0-4.
+
+The shipped runs are in benchmark/data; `python -m benchmark.report learning_sac_mpo --write`
+(and `parity --write`, for the matched SB3 runs) writes their pages.
 """
 
 import argparse
-import csv
 import os
-import re
 import sys
 
 from sb3_runs import learn_and_log
@@ -120,81 +120,14 @@ def run_sb3(root, seed, steps, epoch_steps, test_episodes=5, matched=False):
     learn_and_log(make_model, "HalfCheetah-v5", path, seed, steps, epoch_steps, test_episodes)
 
 
-def quote(argument):
-    """A shell word for `argument` (double quotes around Python snippets holding single ones)."""
-    if re.fullmatch(r"[\w.=/-]+", argument):
-        return argument
-    return f'"{argument}"' if "'" in argument else f"'{argument}'"
-
-
-def read_scores(path):
-    """(steps, test score mean, train seconds) per epoch of a run's log.csv."""
-    with open(os.path.join(path, "log.csv"), newline="") as file:
-        rows = list(csv.DictReader(file))
-    return [(int(float(row["train/steps"])), float(row["test/episode_score/mean"]), float(row["train/seconds"]))
-            for row in rows]
-
-
-def table(root, title, runs, target):
-    """One markdown table: steps x runs of test scores, and a summary line."""
-    logs = {label: read_scores(path) for label, path in runs if os.path.isfile(os.path.join(path, "log.csv"))}
-    if not logs:
-        return [f"## {title}", "", "(no finished run)", ""]
-    steps = sorted({step for scores in logs.values() for step, _, _ in scores})
-    lines = [f"## {title}", "", "| steps | " + " | ".join(logs) + " |", "|---" * (len(logs) + 1) + "|"]
-    for step in steps:
-        cells = [next((f"{score:.1f}" for s, score, _ in scores if s == step), "") for scores in logs.values()]
-        lines.append(f"| {step} | " + " | ".join(cells) + " |")
-    lines.append("")
-    for label, scores in logs.items():
-        first = next((step for step, score, _ in scores if target is not None and score >= target), None)
-        reached = "" if target is None else (f", first >= {target} at {first} steps" if first else
-                                             f", never >= {target}")
-        lines.append(f"- {label}: best {max(s for _, s, _ in scores):.1f}, final {scores[-1][1]:.1f}{reached}, "
-                     f"{scores[-1][2] / 60:.0f} min for {scores[-1][0]} steps")
-    return lines + [""]
-
-
-def report(root, output):
-    lines = ["# SAC and MPO learning", "",
-             "Each cell: the mean score of the 5 deterministic test episodes of one epoch.", "",
-             "Commands (one thread per run, `nice -n 10`, run folders under the root):", "", "```"]
-    lines += [f"nice -n 10 python benchmark/learn_sac_mpo.py run {name} --root {root}"
-              for name in (*EXPERIMENTS, *SB3_EXPERIMENTS)]
-    lines += [f"python benchmark/learn_sac_mpo.py report --root {root} --output benchmark/results/learning_sac_mpo.md",
-              "```", "", "Each tonic_trl run is `python -m tonic_trl.train ARGS --seed SEED` with:", ""]
-    for name, runs in EXPERIMENTS.items():
-        for env_name, agent, _, arguments, _ in runs[:2] if name == "pendulum" else runs[:1]:
-            lines.append(f"- {name}, {agent}: `{' '.join(map(quote, arguments))}`")
-    lines.append("")
-    for agent in ("SAC", "SAC-auto", "MPO"):
-        lines += table(root, f"Pendulum-v1, {agent} (short warm-up)",
-                       [(f"seed {seed}", os.path.join(root, "Pendulum-v1", agent, str(seed))) for seed in (0, 1, 2)],
-                       -250)
-    lines += table(root, "cartpole-swingup, MPO",
-                   [(f"seed {seed}", os.path.join(root, "cartpole-swingup", "MPO", str(seed))) for seed in (0, 1, 2)], 700)
-    lines += table(root, "HalfCheetah-v5, SAC next to SB3 SAC",
-                   [("tonic_trl SAC", os.path.join(root, "HalfCheetah-v5", "SAC", "0")),
-                    ("SB3 SAC", os.path.join(root, "HalfCheetah-v5", "SB3-SAC", "0"))], None)
-    text = "\n".join(lines)
-    if output:
-        with open(output, "w") as file:
-            file.write(text)
-    print(text)
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "report"))
-    parser.add_argument("experiment", nargs="?", choices=(*EXPERIMENTS, *SB3_EXPERIMENTS))
+    parser.add_argument("action", choices=("run",))
+    parser.add_argument("experiment", choices=(*EXPERIMENTS, *SB3_EXPERIMENTS))
     parser.add_argument("--root", default="/tmp/sac_mpo_runs")
     parser.add_argument("--seeds", nargs="+", type=int, help="run only these seeds")
-    parser.add_argument("--output")
     args = parser.parse_args()
-    if args.action == "run":
-        run(args.root, args.experiment, args.seeds)
-    else:
-        report(args.root, args.output)
+    run(args.root, args.experiment, args.seeds)
 
 
 if __name__ == "__main__":

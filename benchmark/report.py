@@ -8,33 +8,12 @@ A test regenerates every page and compares it with the committed one.
 """
 
 import argparse
-import csv
-import glob
 import os
 
-import yaml
+from benchmark import report_learning
+from benchmark.logs import DATA, first_reaching, seeds_of
 
-DATA = os.path.join(os.path.dirname(__file__), "data")
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
-SCORE, STEPS = "test/episode_score/mean", "train/steps"
-
-
-def read_log(path):
-    """A log.csv's (steps, scores) columns, as lists."""
-    with open(path) as file:
-        rows = list(csv.DictReader(file))
-    return [int(float(row[STEPS])) for row in rows], [float(row[SCORE]) for row in rows]
-
-
-def seeds_of(folder):
-    """{seed: (steps, scores, config)} of a run folder's seeds, in seed order."""
-    runs = {}
-    for log in sorted(glob.glob(os.path.join(folder, "*", "log.csv")), key=lambda path: int(path.split(os.sep)[-2])):
-        seed = int(log.split(os.sep)[-2])
-        with open(os.path.join(os.path.dirname(log), "config.yaml")) as file:
-            config = yaml.safe_load(file)
-        runs[seed] = (*read_log(log), config)
-    return runs
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
 # The interop page: tonic_trl's losses in plain TorchRL loops (benchmark/interop.py).
@@ -45,10 +24,6 @@ INTEROP = [  # (loss, environment, target score, step budget)
     ("PPO", "InvertedPendulum-v5", 950, 300000),
 ]
 LOSS_CLASSES = {"SAC": "SACLoss", "TD4": "TD4Loss", "MPO": "MPOLoss", "PPO": "ClippedRatioLoss"}
-
-
-def first_reaching(steps, scores, target):
-    return next((step for step, score in zip(steps, scores) if score >= target), None)
 
 
 def interop_section(loss, environment, target, budget):
@@ -85,7 +60,7 @@ def interop_page():
     return "\n".join(lines).rstrip() + "\n"
 
 
-PAGES = {"interop": interop_page}
+PAGES = {"interop": interop_page, **report_learning.PAGES}
 
 
 def main():
