@@ -4,13 +4,15 @@ number on a page can drift from its data.
     python -m benchmark.report interop            # prints the page
     python -m benchmark.report interop --write    # writes benchmark/results/interop.md
 
-A test regenerates every page and compares it with the committed one.
+The pages: interop (here), parity (report_parity.py), the learning pages and baselines, the
+index of the shipped logs (report_learning.py). A test regenerates every page and compares it
+with the committed one.
 """
 
 import argparse
 import os
 
-from benchmark import report_learning
+from benchmark import report_learning, report_parity
 from benchmark.logs import DATA, first_reaching, seeds_of
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -60,7 +62,7 @@ def interop_page():
     return "\n".join(lines).rstrip() + "\n"
 
 
-PAGES = {"interop": interop_page, **report_learning.PAGES}
+PAGES = {"interop": interop_page, **report_learning.PAGES, "parity": report_parity.page}
 
 
 def main():
