@@ -111,6 +111,22 @@ def table(rows):
     return lines
 
 
+def curves(rows, heading="## Curves", level="###"):
+    """Each run set's test scores per evaluation, one column per seed and their mean."""
+    lines = [heading, "", "The test score at each evaluation, per seed."]
+    for runs in rows:
+        steps = sorted({step for logged, _ in runs.runs.values() for step in logged})
+        lines += ["", f"{level} {runs.env}, {runs.system}", "",
+                  "| steps | " + " | ".join(f"seed {seed}" for seed in runs.seeds) + " | mean |",
+                  "|---:|" + "---:|" * (len(runs.seeds) + 1)]
+        for step in steps:
+            scores = [dict(zip(*runs.runs[seed])).get(step) for seed in runs.seeds]
+            mean = "" if None in scores else number(np.mean(scores))
+            cells = " | ".join("" if score is None else number(score) for score in scores)
+            lines.append(f"| {step:,} | {cells} | {mean} |")
+    return lines
+
+
 def reached_text(runs):
     return f"{len(runs.reached)} of {len(runs.seeds)} seeds"
 
@@ -152,6 +168,7 @@ def on_policy_page():
     lines.append(f"- TRPO's line search took {min(backtracks):.1f} to {max(backtracks):.1f} backtracking steps per "
                  "update on average per epoch; with a 1-D action, its KL averaged over action dimensions (the "
                  "default, as Tonic's torch code) equals the summed one (Tonic's TensorFlow code).")
+    lines += ["", *curves([ppo, a2c, trpo])]
     return "\n".join(wrap(lines)) + "\n"
 
 
@@ -206,7 +223,7 @@ def off_policy_page():
               f"- D4PG with prioritized replay, seed 0: first at 700 at {steps_text(per.firsts)}, final "
               f"{listed(per.finals)}, next to uniform sampling's {steps_text(d4pg.firsts[:1])} and "
               f"{listed(d4pg.finals[:1])} on the same seed; one seed shows that the sampler learns, not that it "
-              "beats uniform sampling."]
+              "beats uniform sampling.", "", *curves(pendulum + cartpole)]
     return "\n".join(wrap(lines)) + "\n"
 
 
@@ -234,7 +251,8 @@ def sac_mpo_page():
               f"- MPO on cartpole-swingup reaches 700 on {reached_text(cartpole)}, first at "
               f"{steps_text(cartpole.firsts)}; finals {listed(cartpole.finals)}.",
               f"- HalfCheetah-v5, seed 0, each library's defaults: tonic_trl's SAC ends at {listed(cheetah.finals)}, "
-              f"SB3's at {listed(sb3.finals)}. SB3 set to Tonic's hyperparameters, 5 seeds, is on [`parity.md`](parity.md)."]
+              f"SB3's at {listed(sb3.finals)}. SB3 set to Tonic's hyperparameters, 5 seeds, is on [`parity.md`](parity.md).", "",
+              *curves([sac, auto, mpo, cartpole, cheetah, sb3])]
     return "\n".join(wrap(lines)) + "\n"
 
 
@@ -293,7 +311,8 @@ def discrete_page():
     lines += ["", f"SAC learns from dictionary observations: its mean over the last three evaluations is "
               f"{listed(late)} per seed against {listed(late_random)} for uniform random actions. The dense reward "
               "is exp(-distance to the goal) per step over 300-step episodes, with start and goal drawn anew each "
-              "episode, so 5 test episodes are a noisy estimate."]
+              "episode, so 5 test episodes are a noisy estimate.", "",
+              *curves([maze, maze_random], heading="### Curves", level="####"), "", *curves(rows)]
     return "\n".join(wrap(lines)) + "\n"
 
 

@@ -120,3 +120,12 @@ def test_wrap_fills_prose_and_keeps_tables_code_and_headings():
     lines = report_learning.wrap(["# " + long, "| " + long + "|", "    " + long, "- " + long, long], width=40)
     assert lines[:3] == ["# " + long, "| " + long + "|", "    " + long]
     assert all(len(line) <= 40 for line in lines[3:]) and lines[4].startswith("  word")
+
+
+def test_curves_give_each_evaluation_per_seed_and_the_mean_where_every_seed_has_one(tmp_path, monkeypatch):
+    monkeypatch.setattr(logs, "DATA", str(tmp_path))
+    runs = tmp_path / "Pendulum-v1" / "SAC"
+    write_columns(str(runs / "0"), {logs.STEPS: [2000, 4000], logs.SCORE: [-1500, -200]})
+    write_columns(str(runs / "1"), {logs.STEPS: [2000], logs.SCORE: [-1300]})
+    lines = report_learning.curves([report_learning.Runs("Pendulum-v1", "SAC")])
+    assert lines[-2:] == ["| 2,000 | -1,500 | -1,300 | -1,400 |", "| 4,000 | -200 |  |  |"]
