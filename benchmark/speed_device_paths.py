@@ -7,8 +7,8 @@ the paths an agent on CUDA takes by default.
     python -m benchmark.speed_device_paths --device cuda --rounds 8    # (speed_gpu.py runs it too)
 
 Each algorithm's host-read agent and device-path agent are built from the same seed and
-updated on the same synthetic 4096-step segments (HalfCheetah's sizes, those of
-`speed_onpolicy_update.py`), one thread; they learn the same (the script checks that their
+updated on the same synthetic 4096-step segments (HalfCheetah's sizes: 17-d observations,
+6-d actions), one thread; they learn the same (the script checks that their
 metrics are equal at every round), so each round gives both the same work. The order
 alternates per round (host first, then device first). Reported: CPU time per update
 (time.process_time, which holds up on a shared host) of each, median over the rounds after
@@ -24,10 +24,12 @@ import statistics
 import time
 
 import torch
+from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
-from benchmark.speed_onpolicy_update import ACTION, OBSERVATION, STEPS, segment
 from tonic_trl import agents, losses
+
+OBSERVATION, ACTION, STEPS = 17, 6, 4096
 
 SYSTEMS = {
     "PPO": (lambda: agents.PPO(stop_on_device=False, skip_on_device=False),
@@ -36,6 +38,17 @@ SYSTEMS = {
     "TRPO": (lambda: agents.TRPO(actor_optimizer=lambda p: losses.ConjugateGradient(p, on_device=False)),
              lambda: agents.TRPO(actor_optimizer=lambda p: losses.ConjugateGradient(p, on_device=True))),
 }
+
+
+def segment(seed):
+    """A synthetic segment of STEPS steps with no episode end, the same for a given seed."""
+    generator = torch.Generator().manual_seed(seed)
+    flags = torch.zeros(1, STEPS, 1, dtype=torch.bool)
+    return TensorDict({"observation": torch.randn(1, STEPS, OBSERVATION, generator=generator),
+                       "action": torch.rand(1, STEPS, ACTION, generator=generator) * 2 - 1,
+                       "next": {"observation": torch.randn(1, STEPS, OBSERVATION, generator=generator),
+                                "reward": torch.randn(1, STEPS, 1, generator=generator), "terminated": flags,
+                                "truncated": flags, "done": flags}}, batch_size=[1, STEPS])
 
 
 def timed_update(agent, index, device):
