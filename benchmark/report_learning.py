@@ -72,6 +72,14 @@ def wrap(lines, width=100):
     return filled
 
 
+def claim(supported, text):
+    """`text`, a finding in words, if the logs support it; otherwise a page would state what its data
+    no longer says, so the page is not written."""
+    if not supported:
+        raise ValueError(f"the logs no longer support this finding, rewrite it: {text}")
+    return text
+
+
 def plural(count, noun):
     return f"{count} {noun}{'' if count == 1 else 's'}"
 
@@ -210,16 +218,18 @@ def off_policy_page():
     reached = sum(len(runs.reached) for runs in pendulum)
     latest = max(first for runs in pendulum for first in runs.firsts if first is not None)
     d4pg, per, td4 = cartpole
+    pinned = all(min(abs(action) for action in actions) >= 0.99
+                 for runs in (d4pg, td4) for _, _, actions in failures(runs))
+    saturated = claim(pinned, "The failed seeds are a tanh actor saturated into one constant action: once the policy "
+                      f"acts (after the {WARM_UP:,}-step uniform warm-up), D4PG's {failure_text(d4pg)}; TD4's "
+                      f"{failure_text(td4)}. The original Tonic's D4PG fails the same way ([`parity.md`](parity.md)).")
     lines += ["", "Findings:",
               f"- Pendulum-v1: {reached} of {finals.size} runs reach -250, all by {latest:,} steps, and they end at "
               f"{number(finals.min())} to {number(finals.max())}. At the end the four agents differ by at most "
               f"{number(spread)} on one seed and the seeds by up to {number(np.ptp(finals.mean(axis=0)))}: a "
               "seed's test episodes start from the same states, and Pendulum's score depends mostly on them.",
               f"- cartpole-swingup: D4PG reaches 700 on {reached_text(d4pg)} (first at {steps_text(d4pg.firsts)}), "
-              f"TD4 on {reached_text(td4)} (first at {steps_text(td4.firsts)}). The failed seeds are a tanh actor "
-              f"saturated into one constant action: once the policy acts (after the {WARM_UP:,}-step uniform "
-              f"warm-up), D4PG's {failure_text(d4pg)}; TD4's {failure_text(td4)}. The original Tonic's D4PG "
-              "fails the same way ([`parity.md`](parity.md)).",
+              f"TD4 on {reached_text(td4)} (first at {steps_text(td4.firsts)}). {saturated}",
               f"- D4PG with prioritized replay, seed 0: first at 700 at {steps_text(per.firsts)}, final "
               f"{listed(per.finals)}, next to uniform sampling's {steps_text(d4pg.firsts[:1])} and "
               f"{listed(d4pg.finals[:1])} on the same seed; one seed shows that the sampler learns, not that it "
@@ -251,7 +261,8 @@ def sac_mpo_page():
               f"- MPO on cartpole-swingup reaches 700 on {reached_text(cartpole)}, first at "
               f"{steps_text(cartpole.firsts)}; finals {listed(cartpole.finals)}.",
               f"- HalfCheetah-v5, seed 0, each library's defaults: tonic_trl's SAC ends at {listed(cheetah.finals)}, "
-              f"SB3's at {listed(sb3.finals)}. SB3 set to Tonic's hyperparameters, 5 seeds, is on [`parity.md`](parity.md).", "",
+              f"SB3's at {listed(sb3.finals)}. SB3 set to Tonic's hyperparameters, 5 seeds, is on "
+              "[`parity.md`](parity.md).", "",
               *curves([sac, auto, mpo, cartpole, cheetah, sb3])]
     return "\n".join(wrap(lines)) + "\n"
 
@@ -285,10 +296,12 @@ def discrete_page():
               f"tuned PPO (8 envs x 32 steps, 20 epochs, linear schedules) sooner, at {steps_text(sb3_ppo.firsts)}: "
               f"Tonic's 4,096-step segments make {ppo.steps[-1] // 4096} updates in {ppo.steps[-1]:,} steps.",
               f"- DQN on CartPole-v1 reaches 475 at some evaluation on {reached_text(dqn)} (first at "
-              f"{steps_text(dqn.firsts)}), but its greedy policy is unstable: at the last evaluation "
-              f"{len(at_end)} of {len(dqn.seeds)} seeds are above it (finals {listed(dqn.finals)}). SB3's DQN with "
-              f"the same Zoo hyperparameters behaves alike (finals {listed(sb3_dqn.finals)}): it is the "
-              "configuration's behaviour.",
+              f"{steps_text(dqn.firsts)}), "
+              + claim(len(at_end) < len(dqn.reached) and min(sb3_dqn.finals) < sb3_dqn.target <= max(sb3_dqn.bests),
+                      f"but its greedy policy is unstable: at the last evaluation {len(at_end)} of {len(dqn.seeds)} "
+                      f"seeds are above it (finals {listed(dqn.finals)}). SB3's DQN with the same Zoo "
+                      f"hyperparameters behaves alike (finals {listed(sb3_dqn.finals)}): it is the "
+                      "configuration's behaviour."),
               f"- DecQN (3 bins per action dimension, a 10,000-step uniform warm-up) on Pendulum-v1 reaches -250 on "
               f"{reached_text(decqn)}, first at {steps_text(decqn.firsts)}; final mean {number(decqn.finals.mean())}.",
               f"- PPO on LunarLander-v3 with Tonic's defaults (gamma 0.99, lambda 0.97) reaches 200 on "
@@ -319,12 +332,13 @@ def discrete_page():
 # Which page reads each shipped run folder (the rest: the sweep's basic agents on Pendulum-v1).
 PAGE_OF = {"InvertedPendulum-v5": "learning_on_policy", "CartPole-v1": "learning_discrete",
            "LunarLander-v3": "learning_discrete", "PointMaze_UMazeDense-v3": "learning_discrete",
-           "InvertedDoublePendulum-v5": "parity", "Walker2d-v5": "parity", "HalfCheetah-v5": "parity"}
+           "InvertedDoublePendulum-v5": "parity", "Walker2d-v5": "parity", "HalfCheetah-v5": "parity",
+           "cartpole-swingup": "learning_off_policy"}
 PAGE_OF_RUN = {("Pendulum-v1", system): "learning_off_policy" for system in ("DDPG", "TD3", "D4PG", "TD4")}
 PAGE_OF_RUN.update({("Pendulum-v1", system): "learning_sac_mpo" for system in ("SAC", "SAC-auto", "MPO")})
 PAGE_OF_RUN.update({("Pendulum-v1", "DecQN"): "learning_discrete", ("cartpole-swingup", "MPO"): "learning_sac_mpo",
-                    ("cartpole-swingup", "DecQN"): "learning_discrete", ("HalfCheetah-v5", "SB3-SAC"): "learning_sac_mpo",
-                    ("cartpole-swingup", "Tonic-D4PG"): "parity"})
+                    ("cartpole-swingup", "DecQN"): "learning_discrete", ("cartpole-swingup", "Tonic-D4PG"): "parity",
+                    ("HalfCheetah-v5", "SB3-SAC"): "learning_sac_mpo"})
 
 
 def baselines_page():
@@ -340,8 +354,7 @@ def baselines_page():
     for env in sorted(os.listdir(logs.DATA), key=str.lower):
         for system in sorted(os.listdir(os.path.join(logs.DATA, env)), key=str.lower):
             runs = Runs(env, system)
-            page = PAGE_OF_RUN.get((env, system), PAGE_OF.get(env, "learning_off_policy"
-                                                              if env == "cartpole-swingup" else "this page"))
+            page = PAGE_OF_RUN.get((env, system), PAGE_OF.get(env, "this page"))
             link = page if page == "this page" else f"[{page}]({page}.md)"
             lines.append(f"| {env} | {system} | {len(runs.seeds)} | {steps_text(runs.steps)} | {listed(runs.finals)} | "
                          f"{number(runs.finals.mean())} ± {number(runs.finals.std())} | {link} |")

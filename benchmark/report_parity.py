@@ -6,7 +6,7 @@ import numpy as np
 
 from benchmark import logs
 from benchmark.logs import interval, number
-from benchmark.report_learning import GENERATED, WARM_UP, Runs, failures, listed, seeds_text, span, wrap
+from benchmark.report_learning import GENERATED, WARM_UP, Runs, claim, failures, listed, seeds_text, span, wrap
 
 # (agent, env, Tonic's --steps and --epoch_steps, tonic_trl's runs, Tonic's runs, plot)
 PAIRS = [
@@ -65,8 +65,9 @@ def commands(agent, env, steps, epoch_steps, ours):
     if agent == "D4PG":  # tonic_trl's seeds are learn_off_policy.py's (learning_off_policy.md)
         lines.append("    python benchmark/learn_off_policy.py run --only cartpole --root RUNS")
     else:
-        lines.append(f"    python -m benchmark.sweep --agents {agent} --environments {env} --seeds 0-{len(ours.seeds) - 1} "
-                     f"--workers 1 --threads 1 --root RUNS --trainer \"{ours.configs[0]['trainer']}\"")
+        lines.append(f"    python -m benchmark.sweep --agents {agent} --environments {env} "
+                     f"--seeds 0-{len(ours.seeds) - 1} --workers 1 --threads 1 --root RUNS "
+                     f"--trainer \"{ours.configs[0]['trainer']}\"")
     return lines
 
 
@@ -77,7 +78,7 @@ def trpo_findings(ours, tonic):
     return [f"- tonic_trl's runs end at {ours.steps[-1]:,} steps: its collector gathers whole 4,096-step segments, "
             f"so a 15th epoch would end past the {tonic.steps[-1]:,}-step budget (`Trainer(final_epoch=True)`, "
             f"added after these runs, logs such a partial epoch). Against Tonic's row at {last:,} steps (IQM "
-            f"{iqm_text(at_ours)}), parity is {verdict_text(ours, at_ours)} too.",
+            f"{iqm_text(at_ours)}), the verdict is: parity {verdict_text(ours, at_ours)}.",
             f"- The best evaluations reach {number(best)}, the 1,000-step limit's maximum, and a late evaluation "
             "is either about that or one fall, so single rows are noisy in both libraries."]
 
@@ -106,12 +107,15 @@ def ppo_findings(ours, tonic):
             f"iterations per segment in tonic_trl and {iterations:.1f} in Tonic before the KL stop, at a mean "
             f"approximate KL of {our_kl:.4f} and {kl:.4f}, and its std decays from {our_std0:.2f} to "
             f"{our_std1:.2f} and from {std0:.2f} to {std1:.2f}. What differs is what an update learns.",
-            f"- **The cause: Tonic v0.3's torch actor reads raw observations** (next section). tonic_trl rerun with "
-            f"its actor on raw observations (`benchmark/peers/raw_actor.py`'s `ppo_model`, the critic still "
-            f"normalized) lands on Tonic's curve: IQM {iqm_text(raw)} against Tonic's {iqm_text(tonic)} (parity "
-            f"{verdict_text(raw, tonic)}); {len(below)} of its {len(raw.seeds)} seeds end below every default seed. "
-            "So the actor's normalization explains the whole gap, and the default keeps it, as Tonic's TensorFlow "
-            "backend (which ran the paper's benchmark) and its reference do.",
+            claim(verdict_text(raw, tonic) != "missed" and logs.summary(raw.finals)["iqm_ci"][1]
+                  < logs.summary(ours.finals)["iqm"] and len(below) >= len(raw.seeds) - 1,
+                  f"- **The cause: Tonic v0.3's torch actor reads raw observations** (next section). tonic_trl "
+                  f"rerun with its actor on raw observations (`benchmark/peers/raw_actor.py`'s `ppo_model`, the "
+                  f"critic still normalized) lands on Tonic's curve: IQM {iqm_text(raw)} against Tonic's "
+                  f"{iqm_text(tonic)} (parity {verdict_text(raw, tonic)}); {len(below)} of its {len(raw.seeds)} "
+                  "seeds end below every default seed. So the actor's normalization explains the whole gap, and "
+                  "the default keeps it, as Tonic's TensorFlow backend (which ran the paper's benchmark) and its "
+                  "reference do."),
             f"- tonic_trl's rows fall at 20,480-step multiples (whole segments) and its last at "
             f"{ours.steps[-1]:,}, against 20,000 and {tonic.steps[-1]:,}: "
             f"{ours.steps[-1] / tonic.steps[-1] - 1:.1%} more data."]
@@ -147,9 +151,10 @@ def sac_findings(ours, tonic):
             f"(`benchmark/peers/raw_actor.py`'s `sac_model`), the IQM is {percent(raw_iqm, ours_iqm)} "
             f"{'above' if raw_iqm > ours_iqm else 'under'} the default's and {percent(raw_iqm, tonic_iqm)} "
             f"{'above' if raw_iqm > tonic_iqm else 'under'} Tonic's (parity {verdict_text(raw, tonic)}); seed by "
-            f"seed it ends above the default on {up} of {len(raw.seeds)}. So the actor's input explains part of the "
-            "gap, not shown to be significant, and the default stays normalized (Tonic's intent, and much better "
-            "for PPO on Walker2d-v5).",
+            f"seed it ends above the default on {up} of {len(raw.seeds)}. "
+            + claim(ours_iqm < raw_iqm < tonic_iqm and verdict_text(raw, ours) != "missed",
+                    "So the actor's input explains part of the gap, not shown to be significant, and the default "
+                    "stays normalized (Tonic's intent, and much better for PPO on Walker2d-v5)."),
             f"- One batch update equals Tonic's from the same state once our actor reads raw observations: "
             "`TONIC_SOURCE=<tonic source> python -m pytest tests/test_tonic_adapter.py -k sac_batch` feeds both "
             "libraries the same weights, statistics, batch and noise, and compares losses and updated weights.",

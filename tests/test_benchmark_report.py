@@ -129,3 +129,9 @@ def test_curves_give_each_evaluation_per_seed_and_the_mean_where_every_seed_has_
     write_columns(str(runs / "1"), {logs.STEPS: [2000], logs.SCORE: [-1300]})
     lines = report_learning.curves([report_learning.Runs("Pendulum-v1", "SAC")])
     assert lines[-2:] == ["| 2,000 | -1,500 | -1,300 | -1,400 |", "| 4,000 | -200 |  |  |"]
+
+
+def test_a_finding_the_logs_no_longer_support_stops_the_page():
+    assert report_learning.claim(True, "the finding") == "the finding"
+    with pytest.raises(ValueError, match="no longer support this finding, rewrite it: the finding"):
+        report_learning.claim(False, "the finding")
