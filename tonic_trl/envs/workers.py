@@ -102,19 +102,21 @@ class Workers:
             env.close()
 
     def get_state(self):
-        """What it takes to continue exactly: the observations, and each env's physics and
-        generator, where the env exposes them (see `env_state`)."""
+        """What it takes to continue exactly: the observations, each env's physics and
+        generator, where the env exposes them (see `env_state`), and the seeds of its next
+        reset (a test env saved before its first test has not used them yet)."""
         return {
             "observations": self.observations.tolist(),
             "envs": [env_state(env) for env in self.envs],
+            "seeds": list(self.seeds),
         }
 
     def set_state(self, state):
         self.observations = np.asarray(state["observations"], np.float32)
-        self.seeds = [None] * len(self.envs)
         for env, env_saved in zip(self.envs, state["envs"]):
             env.reset()  # gymnasium refuses to step an env never reset; the state then overrides it
             set_env_state(env, env_saved)
+        self.seeds = list(state.get("seeds") or [None] * len(self.envs))
 
 
 def discrete(space):
