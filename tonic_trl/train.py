@@ -121,23 +121,33 @@ WANDB_MODES = ("online", "offline", "off")
 def train(header=None, agent=None, environment=None, test_environment=None, trainer=None,
           before_training=None, after_training=None, parallel=1, sequential=1, seed=0, name=None,
           environment_name=None, checkpoint_name="last", path=None, wandb=None, wandb_project=None,
-          wandb_entity=None, wandb_group=None, command=None, device=None):
+          wandb_entity=None, wandb_group=None, command=None, device=None, restart=False):
     """Everything `python -m tonic_trl.train` does, callable from Python. `device` ('cpu',
     'cuda', 'cuda:N', 'auto'; None: the run's recorded one on a resume, else the agent's own,
     else the CPU) is set on the agent and trainer, over any device in their expressions. `wandb` is
     'online', 'offline', True (WANDB_MODE's mode, else online), 'off' (or False), or None: off for a new run, and for a
-    resume whatever the run used (its W&B run continues)."""
+    resume whatever the run used (its W&B run continues). `restart` starts a run folder that holds
+    no checkpoint (a run stopped before its first one) again from step 0, in place: with `path`,
+    from its recorded config."""
     arguments = dict(header=header, agent=agent, environment=environment, test_environment=test_environment,
                      trainer=trainer, before_training=before_training, after_training=after_training,
                      parallel=parallel, sequential=sequential, seed=seed, name=name,
-                     environment_name=environment_name, checkpoint=checkpoint_name, path=path, device=device)
-    candidates, resume_path, config = [], None, None
+                     environment_name=environment_name, checkpoint=checkpoint_name, path=path, device=device,
+                     **({"restart": True} if restart else {}))
+    candidates, resume_path, restart_path, config = [], None, None, None
+    if restart and checkpoint_name != "last":
+        raise UserError(f"--restart starts from step 0: drop --checkpoint {checkpoint_name}")
     if path is not None:
         config_file = os.path.join(path, "config.yaml")
         if not os.path.isfile(config_file):
             raise UserError(f"--path {path} has no config.yaml: not a tonic_trl run folder")
         config = read_config(config_file)
-        if agent is None and checkpoint_name != "none":
+        if restart:
+            restart_path = path
+        elif agent is None and checkpoint_name != "none":
+            if checkpoint_name == "last" and not checkpoint.available_steps(path):
+                raise UserError(f"{path} has no checkpoint to resume from (it stopped before its first one): "
+                                f"restart it from step 0 with --path {path} --restart")
             try:
                 candidates = checkpoint.candidates_for(path, checkpoint_name)
             except checkpoint.CheckpointError as error:
@@ -149,7 +159,7 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         trainer = trainer or resolved.get("trainer")
         test_environment = test_environment or resolved.get("test_environment")
         environment = environment or resolved.get("environment")
-        if resume_path is not None:  # a resume continues the same run
+        if resume_path is not None or restart_path is not None:  # the same run, continued or again
             parallel, sequential = resolved.get("parallel", parallel), resolved.get("sequential", sequential)
             seed, name = resolved.get("seed", seed), resolved.get("name", name)
             environment_name = resolved.get("environment_name", environment_name)
@@ -205,9 +215,10 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         name = name or agent_object.name + (f"-{parallel}x{sequential}" if parallel != 1 or sequential != 1 else "")
         environment_name = environment_name or getattr(test_environment_object, "name", None) \
             or type(test_environment_object).__name__
-        run_path = resume_path or os.path.join(environment_name, name, str(seed))
+        run_path = resume_path or restart_path or os.path.join(environment_name, name, str(seed))
         if resume_path is None:
             cleanup.enter_context(run_lock(run_path))
+            _check_new_run_folder(run_path, restart)
         os.environ[RUN_PATH_VARIABLE] = os.path.abspath(run_path)
 
         seeding.seed_globals(seed)
@@ -239,9 +250,9 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             logger = Logger(run_path, config=None if resume_path else config, resume=resume_path is not None,
                             resume_step=None if state is None else state.get("trainer", {}).get("steps"),
                             wandb=wandb_settings)
-        except FileExistsError:
-            raise UserError(f"{run_path} already holds a run: resume it with --path {run_path}, "
-                            "or pick another --name or --seed") from None
+        except FileExistsError:  # (with checkpoints, _check_new_run_folder refused it before)
+            raise UserError(f"{run_path} already holds a run, stopped before its first checkpoint: restart it "
+                            "from step 0 with --restart, or pick another --name or --seed") from None
         except WandbError as error:
             raise UserError(str(error)) from None
         cleanup.callback(logger.close)
@@ -266,6 +277,20 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         trainer_object.run()
         execute("after_training", after_training, scope)
     return run_path
+
+
+def _check_new_run_folder(run_path, restart):
+    """Refuses a new run in a folder holding a run with checkpoints (the way on is --path);
+    with `restart`, clears the files of a run that has none, so that it starts again."""
+    steps = checkpoint.available_steps(run_path)
+    if steps:
+        raise UserError(f"{run_path} already holds a run (checkpoints up to step {steps[-1]}): resume it with "
+                        f"--path {run_path}, or pick another --name or --seed")
+    if restart:
+        from tonic_trl.logger import WANDB_RUN_FILE
+        for name in ("log.csv", WANDB_RUN_FILE):  # a new W&B run too: the old one's steps are past
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(os.path.join(run_path, name))
 
 
 def read_config(config_file):
@@ -405,6 +430,10 @@ def parser():
     parser.add_argument("--environment_name")
     parser.add_argument("--checkpoint", default="last")
     parser.add_argument("--path")
+    parser.add_argument("--restart", action="store_true",
+                        help="start a run folder that has no checkpoint (stopped before its first one) again "
+                             "from step 0, in place: with --path RUN, from its config.yaml; else with this "
+                             "command's flags, e.g. --path Pendulum-v1/TD3/0 --restart")
     parser.add_argument("--device", help="where the agent trains: cpu, cuda, cuda:N or auto (CUDA when "
                                          "available); default: the run's recorded device on a resume, else "
                                          "the agent's own, else cpu. The envs stay on the CPU")
@@ -441,14 +470,18 @@ def main(argv=None):
     _die_with_parent()
     args = vars(parser().parse_args(argv))
     args["checkpoint_name"] = args.pop("checkpoint")
-    from tonic_trl.trainer import TrainingError
+    from tonic_trl.trainer import Interrupted, TrainingError
     try:
         train(**args, command=" ".join([sys.executable, "-m", "tonic_trl.train", *(argv or sys.argv[1:])]))
     except (UserError, TrainingError, ImportError) as error:
         print(f"Error: {error}", file=sys.stderr)
         return 2
+    except Interrupted as error:
+        print(f"Interrupted: {error}", file=sys.stderr)
+        return 128 + error.signal_number
     except KeyboardInterrupt:
-        print("Interrupted: resume with --path and the last checkpoint", file=sys.stderr)
+        print("Interrupted: resume the run with --path RUN from its last checkpoint; one stopped before its "
+              "first checkpoint restarts with --restart", file=sys.stderr)
         return 130
     return 0
 

@@ -1,6 +1,8 @@
 """The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints."""
 
 import os
+import signal
+import threading
 import time
 
 import numpy as np
@@ -17,6 +19,18 @@ from tonic_trl.models import direct
 
 class TrainingError(Exception):
     """Training stopped on bad numbers (NaN actions or losses); a last checkpoint was saved."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training stopped on SIGINT or SIGTERM, after a checkpoint of where it was (`checkpoint`)."""
+
+    def __init__(self, signal_number, checkpoint_file, run_path, steps):
+        self.signal_number, self.checkpoint, self.run_path, self.steps = signal_number, checkpoint_file, run_path, steps
+        super().__init__(f"stopped by {signal.Signals(signal_number).name} at step {steps}, saved in "
+                         f"{checkpoint_file}: resume with --path {run_path}")
+
+
+INTERRUPTING = (signal.SIGINT, signal.SIGTERM)
 
 
 class _FiniteActions(TensorDictModuleBase):
@@ -65,6 +79,11 @@ class Trainer:
     is at its last step (Tonic's last row is at `steps`, which its epochs divide; ours
     end on whole batches, e.g. PPO's 4,096-step segments).
 
+    SIGINT (Ctrl+C) or SIGTERM during `run()` stops training at the end of the current batch,
+    where a checkpoint holds a consistent state (the one a `save_steps` checkpoint there
+    would hold), writes that checkpoint and raises `Interrupted`: `--path` resumes the run
+    exactly. A second signal stops at once, without it.
+
     Hooks extend the loop without editing it: `register_hook(point, fn)` with point
     in HOOK_POINTS. A hook is called as `fn(trainer, **data)`; a dict it returns is
     logged in the current epoch, and `trainer.stop()` ends training after this batch.
@@ -90,6 +109,7 @@ class Trainer:
         self.seconds = self.epoch_seconds = 0.0
         self.scores = self.lengths = None
         self._stop_requested = False
+        self._interrupt = None  # the number of the signal that asked to stop, until run() stops
         self._resume_state = None
 
     def initialize(self, agent, environment, test_environment=None, logger=None, path=None):
@@ -147,6 +167,8 @@ class Trainer:
             self._resume_state = None
         self._start = time.monotonic() - self.seconds
         self._epoch_start = time.monotonic() - self.epoch_seconds
+        self._interrupt = None
+        handlers = self._catch_signals()
         try:
             iterator = iter(collector)
             while True:
@@ -167,12 +189,41 @@ class Trainer:
                 stop = self.steps >= self.max_steps or self._stop_requested
                 if stop and self.final_epoch and self.steps_in_epoch > 0:
                     self._end_epoch()
+                saved = None
                 if stop or self.steps_since_save >= self.save_steps:
-                    self.save()
+                    saved = self.save()
                 if stop:
                     break
+                if self._interrupt is not None:  # a batch boundary: the state a checkpoint here holds is whole
+                    raise Interrupted(self._interrupt, saved or self._write_checkpoint(), self.path, self.steps)
         finally:
+            self._restore_signals(handlers)
             collector.shutdown(close_env=False)
+
+    def _catch_signals(self):
+        """Turns SIGINT and SIGTERM into a request to stop at the end of the batch; returns
+        the handlers they had. Only in the main thread (Python's rule) and with a run folder."""
+        if self.path is None or threading.current_thread() is not threading.main_thread():
+            return {}
+        handlers = {number: signal.getsignal(number) for number in INTERRUPTING}
+
+        def handler(number, frame):
+            if self._interrupt is not None:  # the second one: stop now
+                self._restore_signals(handlers)
+                raise KeyboardInterrupt
+            self._interrupt = number
+            name = "Ctrl+C" if number == signal.SIGINT else signal.Signals(number).name
+            # os.write, not print: the signal may arrive while the main code is printing.
+            os.write(2, f"\n{name}: saving a checkpoint at the end of this batch, then stopping "
+                        f"({name} again stops at once, without it)\n".encode())
+        for number in INTERRUPTING:
+            signal.signal(number, handler)
+        return handlers
+
+    @staticmethod
+    def _restore_signals(handlers):
+        for number, previous in handlers.items():
+            signal.signal(number, previous if previous is not None else signal.SIG_DFL)
 
     def _record_collection(self, batch):
         steps = batch.numel()
@@ -277,9 +328,14 @@ class Trainer:
 
     def save(self):
         """Writes checkpoints/step_<steps>.pt; returns its path."""
-        path = checkpoint.path_for(self.path, self.steps)
         # Reset before the state is written, so a resumed run counts to its next save from here.
         self.steps_since_save = self.steps % self.save_steps
+        return self._write_checkpoint()
+
+    def _write_checkpoint(self):
+        """The checkpoint of the current state as it is (an interrupted run's, whose count to
+        its next save goes on as if uninterrupted); returns its path."""
+        path = checkpoint.path_for(self.path, self.steps)
         checkpoint.save({
             "agent": self.agent.state_dict(), "trainer": self.state_dict(),
             "rng": seeding.global_rng_state(), "env": _env_state(self.environment),

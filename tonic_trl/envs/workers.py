@@ -10,6 +10,7 @@ suite's own flags.
 """
 
 import multiprocessing
+import signal
 
 import cloudpickle
 import numpy as np
@@ -171,6 +172,9 @@ def set_env_state(env, state):
 
 def _serve(connection, payload):
     """A worker process: builds its envs, then answers (method, args) messages."""
+    # Ctrl+C on a terminal reaches every process of the group: the main process decides (the
+    # trainer saves a checkpoint, which reads the envs' states from here, then closes them).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     make_env, count = cloudpickle.loads(payload)
     workers = Workers([make_env() for _ in range(count)])
     while True:
