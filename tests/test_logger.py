@@ -208,3 +208,15 @@ def test_wandb_offline(tmp_path, monkeypatch):
     assert len(runs) == 1
     assert any(name.endswith(".wandb") for name in os.listdir(run_path / "wandb" / runs[0]))
     assert len(read_csv(run_path)[1]) == 3
+
+
+def test_show_progress_keeps_its_total_when_a_batch_overshoots_the_epoch(tmp_path):
+    """Batches of 300 steps in epochs of 1,000: the epoch ends at 1,200; the bar stays at its
+    total, full, instead of dropping the total (tqdm does above it)."""
+    logger = Logger(tmp_path, show_table=False)
+    for steps in (300, 600, 900, 1200):
+        logger.show_progress(steps, steps, epoch_limit=1000, total_limit=1500)
+    bar = logger._bar
+    assert bar.total == 1000 and bar.n == 1000
+    assert "/1000" in str(bar)  # the total is still shown
+    logger.close()

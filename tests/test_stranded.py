@@ -1,6 +1,7 @@
 """A run is never stranded: SIGINT (Ctrl+C) or SIGTERM makes the trainer save a checkpoint at
 the end of the batch, from which `--path` resumes exactly; a run folder stopped before any
-checkpoint restarts in place with `--restart`, which both refusals name.
+checkpoint restarts in place with `--restart`, which both refusals name; the final partial
+epoch is logged, and a resume that extends the run drops that row.
 
 "Exactly" is tests/test_resume_matrix.py's check: the resumed log.csv equals an
 uninterrupted run's, time columns aside, and the final checkpoints hold the same agent,
@@ -187,3 +188,37 @@ def test_ctrl_c_on_a_terminal_with_env_worker_processes(in_tmp_path):
     assert main(["--path", part]) == 0
     assert main(flags("full", parallel=2)) == 0
     assert_same_runs(run_path("full"), part)
+
+
+# ---------------------------------------------------------------------------
+# The final partial epoch
+
+
+ON_POLICY = "tonic_trl.agents.PPO(replay=tonic_trl.replays.Segment(size=300, batch_iterations=2))"
+CARTPOLE = "tonic_trl.envs.Gym('CartPole-v1')"
+
+
+def on_policy_trainer(steps):
+    return f"tonic_trl.Trainer(steps={steps}, epoch_steps=1000, save_steps=100000, test_episodes=1, show_progress=False)"
+
+
+def on_policy(steps, name):
+    return ["--agent", ON_POLICY, "--environment", CARTPOLE, "--trainer", on_policy_trainer(steps), "--name", name]
+
+
+def test_the_final_partial_epoch_is_logged_and_a_longer_resume_drops_it(in_tmp_path):
+    """300-step segments, epochs of 1,000: epochs end at 1,200 and 2,400 (the first batch
+    boundary past them); a 1,500-step run logs its last 300 steps in a final row, and the same
+    run resumed to 2,700 steps logs what the 2,700-step run does."""
+    assert main(on_policy(1500, "short")) == 0
+    short = os.path.join("CartPole-v1", "short", "0")
+    rows = read_log(short)
+    assert [float(row["train/steps"]) for row in rows] == [1200, 1500]
+    assert [float(row["train/epoch_steps"]) for row in rows] == [1200, 300]
+    assert [float(row["test/episode_score/size"]) for row in rows] == [1, 1]  # tested like any epoch
+
+    assert main(on_policy(2700, "long")) == 0
+    long = os.path.join("CartPole-v1", "long", "0")
+    assert [float(row["train/steps"]) for row in read_log(long)] == [1200, 2400, 2700]
+    assert main(["--path", short, "--trainer", on_policy_trainer(2700)]) == 0
+    assert without_time(read_log(short)) == without_time(read_log(long))

@@ -314,7 +314,8 @@ def test_exact_resume(capsys, agent, checkpoint_flag):
     run_ok(capsys, argv(agent=agent, trainer_=short, name="part"))
     full_path, part_path = (os.path.join("Pendulum-v1", run_name, "0") for run_name in ("full", "part"))
     assert checkpoint_names(part_path) == ["step_1500.pt"]
-    assert len(read_log(part_path)) == 1
+    assert column(read_log(part_path), "train/steps") == [1000, 1500]  # its final partial epoch, which
+    # the resume drops: it goes on with that epoch
 
     out = run_ok(capsys, ["--path", part_path, "--trainer", long]
                  + ([] if checkpoint_flag is None else ["--checkpoint", checkpoint_flag]))

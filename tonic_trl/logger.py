@@ -282,7 +282,8 @@ class Logger:
             epoch_left = _duration(seconds_per_step * (epoch_limit - epoch_steps))
             total_left = _duration(seconds_per_step * (total_limit - steps))
             self._bar.set_postfix_str(f"epoch {epoch_left} total {total_left}", refresh=False)
-        self._bar.update(epoch_steps - self._bar.n)
+        # A batch past the epoch's end fills the bar; beyond its total tqdm would drop the total.
+        self._bar.update(min(epoch_steps, epoch_limit) - self._bar.n)
 
     def _close_bar(self):
         if self._bar is not None:

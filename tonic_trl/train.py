@@ -248,7 +248,7 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
                               **{key: value for key, value in wandb_flags.items() if value is not None}}
         try:
             logger = Logger(run_path, config=None if resume_path else config, resume=resume_path is not None,
-                            resume_step=None if state is None else state.get("trainer", {}).get("steps"),
+                            resume_step=None if state is None else _last_epoch_step(state["trainer"]),
                             wandb=wandb_settings)
         except FileExistsError:  # (with checkpoints, _check_new_run_folder refused it before)
             raise UserError(f"{run_path} already holds a run, stopped before its first checkpoint: restart it "
@@ -291,6 +291,12 @@ def _check_new_run_folder(run_path, restart):
         for name in ("log.csv", WANDB_RUN_FILE):  # a new W&B run too: the old one's steps are past
             with contextlib.suppress(FileNotFoundError):
                 os.remove(os.path.join(run_path, name))
+
+
+def _last_epoch_step(trainer_state):
+    """The step of the last epoch a checkpoint's run logged: log rows after it are written again
+    by the resume (a final partial epoch's row included, when the resume goes on past it)."""
+    return trainer_state["steps"] - trainer_state.get("steps_in_epoch", 0)
 
 
 def read_config(config_file):

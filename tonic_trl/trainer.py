@@ -74,10 +74,11 @@ class Trainer:
     every `save_steps` (and at the end) a checkpoint holds everything needed to
     continue exactly. The collector gathers `agent.steps_between_updates` steps per
     worker with fixed weights, then `agent.update` runs; so epochs and checkpoints
-    fall on the first batch boundary at or past their step count. With `final_epoch`, a run
-    whose last batch ends inside an epoch logs that partial epoch too, so that its last row
-    is at its last step (Tonic's last row is at `steps`, which its epochs divide; ours
-    end on whole batches, e.g. PPO's 4,096-step segments).
+    fall on the first batch boundary at or past their step count. With `final_epoch` (the
+    default), a run whose last batch ends inside an epoch logs that partial epoch too, after
+    its last checkpoint, so that its last row is at its last step (Tonic's last row is at
+    `steps`, which its epochs divide; ours end on whole batches, e.g. PPO's 4,096-step
+    segments). A resume that extends the run drops that row and goes on with the epoch.
 
     SIGINT (Ctrl+C) or SIGTERM during `run()` stops training at the end of the current batch,
     where a checkpoint holds a consistent state (the one a `save_steps` checkpoint there
@@ -99,7 +100,7 @@ class Trainer:
     HOOK_POINTS = ("after_collect", "after_update", "epoch_end", "checkpoint")
 
     def __init__(self, steps=int(1e7), epoch_steps=int(2e4), save_steps=int(5e5), test_episodes=5,
-                 show_progress=True, replace_checkpoint=False, device=None, final_epoch=False):
+                 show_progress=True, replace_checkpoint=False, device=None, final_epoch=True):
         self.device, self.final_epoch = device, final_epoch
         self.max_steps, self.epoch_steps, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
         self.test_episodes, self.show_progress = test_episodes, show_progress
@@ -187,12 +188,12 @@ class Trainer:
                 if self.steps_in_epoch >= self.epoch_steps:
                     self._end_epoch()
                 stop = self.steps >= self.max_steps or self._stop_requested
-                if stop and self.final_epoch and self.steps_in_epoch > 0:
-                    self._end_epoch()
                 saved = None
                 if stop or self.steps_since_save >= self.save_steps:
                     saved = self.save()
                 if stop:
+                    if self.final_epoch and self.steps_in_epoch > 0:
+                        self._end_epoch()  # after the checkpoint, which a longer resumed run goes on from
                     break
                 if self._interrupt is not None:  # a batch boundary: the state a checkpoint here holds is whole
                     raise Interrupted(self._interrupt, saved or self._write_checkpoint(), self.path, self.steps)
