@@ -1,7 +1,8 @@
 """A run is never stranded: SIGINT (Ctrl+C) or SIGTERM makes the trainer save a checkpoint at
 the end of the batch, from which `--path` resumes exactly; a run folder stopped before any
 checkpoint restarts in place with `--restart`, which both refusals name; the final partial
-epoch is logged, and a resume that extends the run drops that row.
+epoch is logged, and a resume that extends the run drops that row; a normal run prints no
+TorchRL INFO line.
 
 "Exactly" is tests/test_resume_matrix.py's check: the resumed log.csv equals an
 uninterrupted run's, time columns aside, and the final checkpoints hold the same agent,
@@ -23,6 +24,7 @@ import pytest
 
 from tonic_trl import checkpoint
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
+from tonic_trl.logger import QUIET_VARIABLE
 from tonic_trl.train import main
 
 from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
@@ -56,7 +58,7 @@ def signal_hook(number, times=1):
 def child_environment():
     """This environment for a child process, without the quiet settings main() left here."""
     return {key: value for key, value in os.environ.items()
-            if key not in ("RL_LOGGING_LEVEL",)} | {"OMP_NUM_THREADS": "1"}
+            if key not in ("RL_LOGGING_LEVEL", QUIET_VARIABLE)} | {"OMP_NUM_THREADS": "1"}
 
 
 def run_path(name):
@@ -184,6 +186,7 @@ def test_ctrl_c_on_a_terminal_with_env_worker_processes(in_tmp_path):
     assert "Interrupted: stopped by SIGINT at step" in err and "Traceback" not in err, err
     (saved,) = checkpoint.available_steps(part)
     assert SIGNAL_AT <= saved < STEPS
+    assert "[torchrl]" not in out + err  # no TorchRL INFO line on a normal run
 
     assert main(["--path", part]) == 0
     assert main(flags("full", parallel=2)) == 0
@@ -222,3 +225,35 @@ def test_the_final_partial_epoch_is_logged_and_a_longer_resume_drops_it(in_tmp_p
     assert [float(row["train/steps"]) for row in read_log(long)] == [1200, 2400, 2700]
     assert main(["--path", short, "--trainer", on_policy_trainer(2700)]) == 0
     assert without_time(read_log(short)) == without_time(read_log(long))
+
+
+# ---------------------------------------------------------------------------
+# Quiet by default
+
+
+def test_a_normal_run_prints_no_torchrl_line_and_verbose_brings_it_back(in_tmp_path):
+    outputs = {}
+    for verbose in (False, True):
+        result = subprocess.run([sys.executable, "-m", "tonic_trl.train", *flags(f"verbose{verbose}"),
+                                 *(["--verbose"] if verbose else [])], capture_output=True, text=True,
+                                timeout=300, env=child_environment())
+        assert result.returncode == 0, result.stderr
+        outputs[verbose] = result.stdout + result.stderr
+    assert "[torchrl]" not in outputs[False] and "LazyTensorStorage" not in outputs[False]
+    assert "[torchrl][INFO]" in outputs[True] and "Initialized LazyTensorStorage" in outputs[True]
+    assert "\033" not in outputs[False] + outputs[True]  # no colour codes off a terminal
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_pybullet_banner_is_dropped_unless_verbose(verbose):
+    """`banners_dropped` around the import, as Bullet envs import pybullet (its C code prints
+    a "build time" line on stderr)."""
+    code = ("from tonic_trl.logger import banners_dropped, quiet_libraries\n"
+            f"quiet_libraries(verbose={verbose})\n"
+            "with banners_dropped():\n"
+            "    import pybullet\n"
+            "print('imported')\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            env=child_environment())
+    assert result.returncode == 0 and result.stdout == "imported\n", result.stderr
+    assert ("pybullet build time" in result.stderr) == verbose, result.stderr

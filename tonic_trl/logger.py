@@ -4,9 +4,11 @@ Follows Tonic's logger (stats keys expand to mean/std/min/max/size, sorted colum
 an indented terminal table) but as a class, with crash-safe writes and resuming.
 """
 
+import contextlib
 import csv
 import datetime
 import io
+import logging
 import os
 import secrets
 import sys
@@ -40,6 +42,61 @@ def stored_wandb_run(path):
     if not isinstance(record, dict) or not record.get("id"):
         raise WandbError(f"{file} does not name a W&B run id: fix or delete it")
     return record
+
+
+QUIET_VARIABLE = "TONIC_TRL_QUIET"  # set by quiet_libraries(), so that env worker processes are quiet too
+_LEVEL_SET = {"torchrl": False}  # whether quiet_libraries() set RL_LOGGING_LEVEL (not the user)
+
+
+def quiet_libraries(verbose=False):
+    """The command-line scripts' output: without `verbose`, TorchRL logs warnings and errors
+    only (not its INFO lines, e.g. the line each replay storage prints when it is filled
+    first) unless RL_LOGGING_LEVEL says otherwise, and the simulators' import banners are
+    dropped (`banners_dropped`). TorchRL's lines lose their colour codes off a terminal."""
+    torchrl = logging.getLogger("torchrl")
+    if verbose:
+        os.environ.pop(QUIET_VARIABLE, None)
+        if _LEVEL_SET["torchrl"]:
+            os.environ.pop("RL_LOGGING_LEVEL", None)
+            torchrl.setLevel(logging.INFO)  # TorchRL's default
+            _LEVEL_SET["torchrl"] = False
+    else:
+        os.environ[QUIET_VARIABLE] = "1"
+        if "RL_LOGGING_LEVEL" not in os.environ:
+            os.environ["RL_LOGGING_LEVEL"] = "WARNING"  # read when torchrl is imported, here or in env workers
+            torchrl.setLevel(logging.WARNING)  # where it is imported already
+            _LEVEL_SET["torchrl"] = True
+    for handler in torchrl.handlers:
+        if isinstance(handler, logging.StreamHandler) and not getattr(handler.stream, "isatty", lambda: False)():
+            handler.setFormatter(logging.Formatter("%(asctime)s [%(name)s][%(levelname)s] %(message)s"))
+
+
+@contextlib.contextmanager
+def banners_dropped():
+    """After quiet_libraries(), drops all that is printed on stdout and stderr inside the block:
+    for an import whose C code prints a banner (pybullet's "build time" line, on stderr).
+    Exceptions still propagate, after the streams are back."""
+    if not os.environ.get(QUIET_VARIABLE) or os.name != "posix":
+        yield
+        return
+    import ctypes
+    streams = (sys.stdout, sys.stderr)
+    for stream in streams:
+        stream.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    saved = [os.dup(fd) for fd in (1, 2)]
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    try:
+        yield
+    finally:
+        for stream in streams:
+            stream.flush()
+        ctypes.CDLL(None).fflush(None)  # C's buffered lines go to /dev/null now, not to the streams later
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
 
 
 def _colour(text, code, stream):

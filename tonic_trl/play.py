@@ -85,6 +85,8 @@ def parser():
     parser.add_argument("--episodes", type=int, help="stop after this many episodes (default with --video: 1)")
     parser.add_argument("--video", help="record offscreen into this .mp4 or .gif file")
     parser.add_argument("--fps", type=float, help="video frame rate (default: the env's)")
+    parser.add_argument("--verbose", action="store_true",
+                        help="also print the libraries' INFO lines (TorchRL's storage line, simulators' banners)")
     return parser
 
 
@@ -103,6 +105,8 @@ def quiet_renderer_cleanup():
 
 def main(argv=None):
     args = parser().parse_args(argv)
+    from tonic_trl.logger import quiet_libraries
+    quiet_libraries(args.verbose)  # before torchrl is imported
     display = has_display()
     renderer = True
     if args.video:

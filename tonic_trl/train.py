@@ -440,6 +440,8 @@ def parser():
                         help="start a run folder that has no checkpoint (stopped before its first one) again "
                              "from step 0, in place: with --path RUN, from its config.yaml; else with this "
                              "command's flags, e.g. --path Pendulum-v1/TD3/0 --restart")
+    parser.add_argument("--verbose", action="store_true",
+                        help="also print the libraries' INFO lines (TorchRL's storage line, simulators' banners)")
     parser.add_argument("--device", help="where the agent trains: cpu, cuda, cuda:N or auto (CUDA when "
                                          "available); default: the run's recorded device on a resume, else "
                                          "the agent's own, else cpu. The envs stay on the CPU")
@@ -476,6 +478,8 @@ def main(argv=None):
     _die_with_parent()
     args = vars(parser().parse_args(argv))
     args["checkpoint_name"] = args.pop("checkpoint")
+    from tonic_trl.logger import quiet_libraries
+    quiet_libraries(args.pop("verbose"))
     from tonic_trl.trainer import Interrupted, TrainingError
     try:
         train(**args, command=" ".join([sys.executable, "-m", "tonic_trl.train", *(argv or sys.argv[1:])]))

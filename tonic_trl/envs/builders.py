@@ -87,8 +87,11 @@ def _gym_limit(name):
 
 
 def _register_bullet():
+    from tonic_trl.logger import banners_dropped
     try:
-        import pybullet_envs_gymnasium  # noqa: F401  (registers the Bullet envs)
+        with banners_dropped():  # pybullet's C code prints a "build time" line when imported
+            import pybullet  # noqa: F401
+            import pybullet_envs_gymnasium  # noqa: F401  (registers the Bullet envs)
     except ImportError as error:
         raise ImportError(f"Bullet needs pybullet: pip install pybullet-envs-gymnasium ({error})") from None
 
