@@ -286,3 +286,82 @@ def test_shipped_baseline_data_loads_with_at_least_three_seeds_per_reference_run
                 + [("cartpole-swingup", agent) for agent in ("D4PG", "TD4", "MPO")])
     for key in expected:  # seeds 0-2 at least (the parity runs have 0-4)
         assert {"0", "1", "2"} <= seeds.get(key, set()), (key, seeds.get(key))
+
+
+# ---------------------------------------------------------------- what a plot shows
+
+
+def drawn_lines(capsys, arguments):
+    """The curves plot.main(arguments) draws: {label: line}, with stderr."""
+    import matplotlib.pyplot as plt
+    plt.close("all")
+    assert plot.main([*arguments, "--backend", "agg", "--save_formats", "png"]) == 0
+    lines = {line.get_label(): line for ax in plt.gcf().axes for line in ax.get_lines()}
+    return lines, capsys.readouterr().err
+
+
+def test_a_run_plus_baselines_all_draws_what_the_readme_says(tmp_path, monkeypatch, capsys):
+    """The README's TD3 run, then `plot --paths Pendulum-v1 --baselines all` with the shipped
+    baselines: two curves, the run's and TD3's baseline, as the README says (not the 12
+    agents recorded for Pendulum-v1); the run solid and strong, the baseline dashed and lighter."""
+    monkeypatch.chdir(tmp_path)
+    write_log(tmp_path / "Pendulum-v1" / "TD3" / "0", [2000.0 * k for k in range(1, 7)],
+              [-1000.0 + 150 * k for k in range(6)])
+    lines, _ = drawn_lines(capsys, ["--paths", "Pendulum-v1", "--baselines", "all"])
+    assert sorted(lines) == ["TD3", "TD3 (baseline)"]
+    readme = (plot.Path(plot.__file__).resolve().parent.parent / "README.md").read_text()
+    assert "`TD3 (baseline)` next to a `TD3` run: two curves after the TD3 run above" in readme
+    assert "--paths Pendulum-v1 --baselines all" in readme
+    run, baseline = lines["TD3"], lines["TD3 (baseline)"]
+    assert run.get_linestyle() == "-" and run.get_alpha() == 1 and run.get_linewidth() >= 2
+    assert baseline.get_linestyle() == "--" and baseline.get_alpha() < 1
+    assert run.get_color() != baseline.get_color()
+
+    # Names pick agents, any of the recorded ones.
+    lines, _ = drawn_lines(capsys, ["--paths", "Pendulum-v1", "--baselines", "DDPG", "D4PG"])
+    assert sorted(lines) == ["D4PG", "DDPG", "TD3"]
+    assert lines["DDPG"].get_linestyle() == lines["D4PG"].get_linestyle() == "--"
+
+
+def test_baselines_all_for_an_agent_without_baselines_warns(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    write_log(tmp_path / "Pendulum-v1" / "Mine" / "0", STEPS, [1.0] * 5)
+    lines, err = drawn_lines(capsys, ["--paths", "Pendulum-v1", "--baselines", "all"])
+    assert list(lines) == ["Mine"]
+    assert "Warning: no baselines of Mine in" in err and "name some with --baselines NAMES" in err
+
+
+def test_a_seed_that_stopped_early_is_left_out_with_one_warning(logs, capsys):
+    """A fourth seed of EnvB-v1/AgentB stopped after its first row (an interrupted run): it is
+    left out, with one warning line, instead of cutting the curve to one point."""
+    write_log(logs / "EnvB-v1" / "AgentB" / "3", STEPS[:1], [score("EnvB-v1", "AgentB", "0", STEPS[0])])
+    curves, _ = plot.build(plot.load_runs([str(logs)]))
+    curve = curves["EnvB-v1"]["AgentB"]
+    assert curve["n"] == 3 and list(curve["x"]) == STEPS
+    np.testing.assert_allclose(curve["y"], [1003 + s / 1000 for s in STEPS])  # seeds 0-2 only
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("Warning")]
+    assert warnings == ["Warning: EnvB-v1/AgentB: left out seed(s) 3, which stop at 1000, before the other "
+                        "seeds (to 5000)"]
+    # A seed logged at other x but as far (seed 2 of EnvA-v1/AgentA, shifted by 500) stays in.
+    assert curves["EnvA-v1"]["AgentA"]["n"] == 3
+
+
+def test_x_min_is_a_deprecated_name_of_min_final_x(logs, capsys):
+    args = plot.parse_args(["--paths", str(logs), "--x_min", "3000"])
+    assert args.min_final_x == 3000
+    assert "--x_min is deprecated: it is --min_final_x" in capsys.readouterr().err
+    assert plot.parse_args(["--min_final_x", "3000"]).min_final_x == 3000
+    assert "deprecated" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("count", [4, 10, 12, 20])
+def test_agent_colours_have_distinct_hues(count):
+    """No look-alike pairs (tab20's colours come in pairs of one hue, light and dark)."""
+    import colorsys
+    colours = plot.agent_colors([f"agent{i}" for i in range(count)]).values()
+    hues = [colorsys.rgb_to_hsv(*colour[:3]) for colour in colours]
+    for i, (hue, saturation, _) in enumerate(hues):
+        for other, other_saturation, _ in hues[i + 1:]:
+            if saturation > 0.2 and other_saturation > 0.2:  # (tab10's grey has no hue)
+                # tab10's closest pair (red, brown) is 10 degrees apart, tab20's pairs 0 to 9.
+                assert min(abs(hue - other), 1 - abs(hue - other)) * 360 > 6

@@ -46,6 +46,7 @@ class Run:
     std: np.ndarray = None  # the within-seed std of y, when the log has one
     path: str = ""
     origin: str = ""  # the environment the data came from (differs from env for matched baselines)
+    baseline: bool = False  # from --baselines_source, drawn lighter and dashed
 
 
 # ---------------------------------------------------------------- loading
@@ -151,13 +152,26 @@ def load_baselines(names, source, x_axis, y_axis):
     return runs
 
 
+def plotted_agents_baselines(runs, baselines, source=""):
+    """What `--baselines all` draws next to runs: the baselines of the agents plotted (same
+    name); a warning line when there are none."""
+    agents = {run.agent for run in runs}
+    chosen = [run for run in baselines if run.agent in agents]
+    if runs and not chosen:
+        available = ", ".join(sorted({run.agent for run in baselines}, key=str.lower))
+        report("Warning", f"no baselines of {', '.join(sorted(agents, key=str.lower))} in {source or 'the source'}; "
+                          f"name some with --baselines NAMES (available: {available})")
+    return chosen
+
+
 def merge_baselines(runs, baselines):
     """Tonic's rule: with runs, only their envs get baselines; a clashing name gets ' (baseline)'.
 
     A baseline env matches exactly, or else by name without version (Hopper-v4 data in a
     Hopper-v5 subplot, the latest such version), which build() then warns about."""
+    baselines = [dataclasses.replace(run, baseline=True) for run in baselines]
     if not runs:
-        return list(baselines)
+        return baselines
     agents, envs = {run.agent for run in runs}, sorted({run.env for run in runs})
     source_envs = {run.env for run in baselines}
     target = {}  # baseline env -> the subplots it goes to
@@ -188,11 +202,13 @@ def smooth(values, window):
     return np.convolve(values, kernel, "same") / np.convolve(np.ones(len(values)), kernel, "same")
 
 
-def prepare(runs, window=1, x_min=None, x_max=None):
-    """Tonic's order: skip runs ending before x_min, smooth, then cut at the first x > x_max."""
+def prepare(runs, window=1, min_final_x=None, x_max=None, x_min=None):
+    """Tonic's order: skip runs whose final x is below min_final_x (`x_min`, Tonic's name for
+    it, still works), smooth, then cut at the first x > x_max."""
+    min_final_x = x_min if min_final_x is None else min_final_x
     prepared = []
     for run in runs:
-        if x_min is not None and run.x[-1] < x_min:
+        if min_final_x is not None and run.x[-1] < min_final_x:
             continue
         length = len(run.x) if x_max is None else int(np.searchsorted(run.x, x_max, side="right"))
         if length:
@@ -205,13 +221,22 @@ def _seed_order(seed):
     return (0, int(seed), "") if seed.isdigit() else (1, 0, seed)
 
 
+def stopped_early(runs):
+    """The seeds of one (env, agent) whose last row comes more than one logging interval (the
+    longest seed's median one) before the longest seed's: an interrupted run, which would cut
+    every seed's curve to its length."""
+    longest = max(runs, key=lambda run: run.x[-1])
+    interval = float(np.median(np.diff(longest.x))) if len(longest.x) > 1 else 0.0
+    return [run for run in runs if run.x[-1] < longest.x[-1] - interval]
+
+
 def align(runs):
     """Puts the seeds of one (env, agent) on a common x grid.
 
     The grid is the x values inside the range all seeds cover, taken from the most
     common x sequence (then the longest). Seeds logged elsewhere are linearly interpolated
     onto it (`interpolated` is then True). With identical x this is Tonic's cut to the
-    shortest seed."""
+    shortest seed (build() leaves out the seeds that stopped early first)."""
     runs = sorted(runs, key=lambda run: _seed_order(run.seed))
     start, end = max(run.x[0] for run in runs), min(run.x[-1] for run in runs)
     if start > end:
@@ -289,13 +314,21 @@ def build(runs, statistic="mean", interval="bounds"):
             report("Warning", f"subplot {env} mixes environment versions {', '.join(origins)}: "
                               "scores may not be comparable")
         for agent in sorted(groups[env], key=str.lower):
-            aligned = align(groups[env][agent])
+            seeds = groups[env][agent]
+            short = stopped_early(seeds)
+            if short:
+                seeds = [run for run in seeds if run not in short]
+                report("Warning", f"{env}/{agent}: left out seed(s) {', '.join(run.seed for run in short)}, which "
+                                  f"stop at {', '.join(f'{run.x[-1]:g}' for run in short)}, before the other seeds "
+                                  f"(to {max(run.x[-1] for run in seeds):g})")
+            aligned = align(seeds)
             if aligned["interpolated"]:
                 interpolated.append(f"{env}/{agent}")
                 report("Note", f"{env}/{agent}: seeds were logged at different x; aligned by linear "
                                f"interpolation onto {len(aligned['x'])} common points in "
                                f"[{aligned['x'][0]:g}, {aligned['x'][-1]:g}]")
-            curves.setdefault(env, {})[agent] = aggregate(aligned, statistic, interval)
+            curves.setdefault(env, {})[agent] = dict(aggregate(aligned, statistic, interval),
+                                                     baseline=all(run.baseline for run in seeds))
     if interpolated:
         shown = ", ".join(interpolated[:6]) + (f" and {len(interpolated) - 6} more" if len(interpolated) > 6 else "")
         notes.insert(0, f"Seeds logged at different x were linearly interpolated onto a common grid: {shown}.")
@@ -352,14 +385,26 @@ def choose_backend(requested=None):
 
 
 def agent_colors(agents, cmap=None):
+    """A colour per agent, each of its own hue, in the order given (the first get tab10's
+    strongest): tab10 up to 10 agents, else hues evenly spaced around the colour wheel (not
+    tab20, whose colours come in pairs of one hue)."""
     import matplotlib
-    name = cmap or ("tab10" if len(agents) <= 10 else "tab20" if len(agents) <= 20 else "rainbow")
+    name = cmap or ("tab10" if len(agents) <= 10 else "hsv")
     try:
         colormap = matplotlib.colormaps[name]
     except KeyError:
         raise PlotError(f"unknown colormap {name!r}") from None
     listed = isinstance(colormap, matplotlib.colors.ListedColormap) and colormap.N >= len(agents)
-    return {agent: colormap(i if listed else i / max(len(agents) - 1, 1)) for i, agent in enumerate(agents)}
+    if listed:
+        return {agent: colormap(i) for i, agent in enumerate(agents)}
+    if name == "hsv":  # a cyclic map: its two ends are both red
+        return {agent: colormap(i / len(agents)) for i, agent in enumerate(agents)}
+    return {agent: colormap(i / max(len(agents) - 1, 1)) for i, agent in enumerate(agents)}
+
+
+# The user's runs in solid strong lines, baselines lighter and dashed (line and band styles).
+STYLES = {False: {"line": {"lw": 2.2, "ls": "-", "alpha": 1.0}, "band": 0.15},
+          True: {"line": {"lw": 1.6, "ls": "--", "alpha": 0.65}, "band": 0.06}}
 
 
 def _legend_columns(fig, handles, labels, options):
@@ -382,7 +427,8 @@ def draw(fig, curves, notes, args):
     rows = math.ceil(len(envs) / columns)
     width = columns * 6
     fig.set_size_inches(width, rows * 5)
-    agents = sorted({agent for env in envs for agent in curves[env]}, key=str.lower)
+    baseline = {agent: curve["baseline"] for env in envs for agent, curve in curves[env].items()}
+    agents = sorted(baseline, key=lambda agent: (baseline[agent], agent.lower()))  # the user's runs first
     colors = agent_colors(agents, args.cmap)
     x_label = args.x_label or ("Steps" if args.x_axis == "train/steps" else args.x_axis)
     y_label = args.y_label or ("Score" if args.y_axis == "test/episode_score" else args.y_axis)
@@ -391,13 +437,13 @@ def draw(fig, curves, notes, args):
         ax.remove()  # no empty cells in the grid
     for ax, env in zip(axes, envs):
         for agent, curve in curves[env].items():
-            x, color = curve["x"], colors[agent]
+            x, color, style = curve["x"], colors[agent], STYLES[curve["baseline"]]
             if args.show_seeds and curve["n"] > 1:
                 for y in curve["per_seed"]:
-                    ax.plot(x, y, color=color, lw=1, alpha=0.5)
+                    ax.plot(x, y, color=color, lw=1, ls=style["line"]["ls"], alpha=0.5 * style["line"]["alpha"])
             if curve["low"] is not None:
-                ax.fill_between(x, curve["low"], curve["high"], color=color, alpha=0.1, lw=0)
-            ax.plot(x, curve["y"], color=color, lw=2, marker="o" if len(x) == 1 else None)
+                ax.fill_between(x, curve["low"], curve["high"], color=color, alpha=style["band"], lw=0)
+            ax.plot(x, curve["y"], color=color, **style["line"], marker="o" if len(x) == 1 else None, label=agent)
         ax.set_title(args.title or env)
         ax.set_xlabel(x_label)
         ax.set_ylabel(y_label)
@@ -412,8 +458,10 @@ def draw(fig, curves, notes, args):
             ax.set_ylim(args.y_min, args.y_max)
 
     # The legend and the notes go in a band below the grid, sized from their real extent.
-    handles = [Line2D([], [], color=colors[a], marker="o", ls="", markersize=args.legend_marker_size) for a in agents]
-    options = {"frameon": False, "fontsize": args.legend_font_size or args.font_size, "handletextpad": 0.3}
+    handles = [Line2D([], [], color=colors[a], marker="o", markersize=args.legend_marker_size,
+                      **STYLES[baseline[a]]["line"]) for a in agents]
+    options = {"frameon": False, "fontsize": args.legend_font_size or args.font_size, "handletextpad": 0.3,
+               "handlelength": 2.5}
     ncol = args.legend_columns or _legend_columns(fig, handles, agents, options)
     legend = fig.legend(handles, agents, ncol=ncol, loc="lower center", **options)
     note_size = 0.75 * args.font_size
@@ -451,11 +499,13 @@ def parse_args(argv=None):
     add("--window", type=int, default=1, help="moving-average window")
     add("--show_seeds", type=_boolean, nargs="?", const=True, default=False)
     add("--columns", type=int)
-    add("--x_min", type=float, help="skip runs whose last x is below")
+    add("--min_final_x", type=float, help="skip runs whose final x is below this (runs not that far yet)")
+    add("--x_min", type=float, help=argparse.SUPPRESS)  # Tonic's name of --min_final_x: a deprecation line
     add("--x_max", type=float, help="cut curves after this x")
     add("--y_min", type=float)
     add("--y_max", type=float)
-    add("--baselines", nargs="+", help="'all' or agent names from --baselines_source")
+    add("--baselines", nargs="+", help="'all': next to runs, the baselines of the agents plotted (without "
+        "--paths, every one); or agent names from --baselines_source, e.g. --baselines DDPG TD3")
     add("--baselines_source", default=str(DEFAULT_BASELINES), help="folder of env/agent/seed/log.csv")
     add("--name", help="output file stem (default: the env name, or 'results')")
     add("--save_formats", nargs="*", default=["pdf", "png"])
@@ -472,6 +522,10 @@ def parse_args(argv=None):
     add("--summary", nargs="?", const="", metavar="CSV", help="print a markdown table and write CSV "
         "(default <name>_summary.csv)")
     args = parser.parse_args(argv)
+    if args.x_min is not None:
+        report("Warning", "--x_min is deprecated: it is --min_final_x (it skips runs whose final x is below it)")
+        if args.min_final_x is None:
+            args.min_final_x = args.x_min
     if args.window < 1 or (args.columns is not None and args.columns < 1) or args.seconds < 0:
         raise PlotError("--window and --columns must be at least 1, --seconds at least 0")
     return args
@@ -486,11 +540,13 @@ def plot(args):
         paths = args.paths or ([] if args.baselines else ["."])
         runs = load_runs(paths, args.x_axis, args.y_axis) if paths else []
         if args.baselines:
-            runs = merge_baselines(runs, load_baselines(args.baselines, args.baselines_source,
-                                                        args.x_axis, args.y_axis))
-        runs = prepare(runs, args.window, args.x_min, args.x_max)
+            baselines = load_baselines(args.baselines, args.baselines_source, args.x_axis, args.y_axis)
+            if args.baselines == ["all"] and runs:
+                baselines = plotted_agents_baselines(runs, baselines, args.baselines_source)
+            runs = merge_baselines(runs, baselines)
+        runs = prepare(runs, args.window, args.min_final_x, args.x_max)
         if not runs:
-            raise PlotError("no runs left to plot after --x_min/--x_max")
+            raise PlotError("no runs left to plot after --min_final_x/--x_max")
         curves, notes = build(runs, args.statistic, args.interval)
         name = args.name or (next(iter(curves)) if len(curves) == 1 else "results")
         if args.save_formats or interactive:
