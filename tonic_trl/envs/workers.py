@@ -10,6 +10,7 @@ suite's own flags.
 """
 
 import multiprocessing
+import signal
 
 import cloudpickle
 import numpy as np
@@ -102,19 +103,21 @@ class Workers:
             env.close()
 
     def get_state(self):
-        """What it takes to continue exactly: the observations, and each env's physics and
-        generator, where the env exposes them (see `env_state`)."""
+        """What it takes to continue exactly: the observations, each env's physics and
+        generator, where the env exposes them (see `env_state`), and the seeds of its next
+        reset (a test env saved before its first test has not used them yet)."""
         return {
             "observations": self.observations.tolist(),
             "envs": [env_state(env) for env in self.envs],
+            "seeds": list(self.seeds),
         }
 
     def set_state(self, state):
         self.observations = np.asarray(state["observations"], np.float32)
-        self.seeds = [None] * len(self.envs)
         for env, env_saved in zip(self.envs, state["envs"]):
             env.reset()  # gymnasium refuses to step an env never reset; the state then overrides it
             set_env_state(env, env_saved)
+        self.seeds = list(state.get("seeds") or [None] * len(self.envs))
 
 
 def discrete(space):
@@ -169,6 +172,9 @@ def set_env_state(env, state):
 
 def _serve(connection, payload):
     """A worker process: builds its envs, then answers (method, args) messages."""
+    # Ctrl+C on a terminal reaches every process of the group: the main process decides (the
+    # trainer saves a checkpoint, which reads the envs' states from here, then closes them).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     make_env, count = cloudpickle.loads(payload)
     workers = Workers([make_env() for _ in range(count)])
     while True:
