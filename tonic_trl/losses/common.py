@@ -1,17 +1,21 @@
 """What the losses share: reading any TorchRL module, the loss protocol of every agent
-(`ActorCriticLoss`), the target networks that TorchRL's `SoftUpdate`/`HardUpdate` find
-(`OffPolicyLoss`), and the on-policy critic and policy reading (`OnPolicyLoss`).
+(`ActorCriticLoss`), the target networks that TorchRL's `SoftUpdate`/`HardUpdate` find and
+the Bellman target's pieces (`OffPolicyLoss`), and the on-policy critic and policy reading
+(`OnPolicyLoss`).
 
 Networks are TensorDict modules read by their `in_keys`. A plain `TensorDictModule`
 (`ValueOperator`, `Actor`, ours) is called on its module directly, which is what its
 forward does, without building a TensorDict; anything else (a `TensorDictSequential`, a
 custom module) is called on a TensorDict of its inputs. The loss's own keys
 (`set_keys`) name the batch entries it reads itself: the action, reward, discount,
-terminated flag, priorities, and the key a critic writes.
+terminated flag, priorities, and the key a critic writes. A batch may have any batch
+shape ([B], [T, B], [B, T], a SliceSampler's flat slices): every loss is the value of the
+flattened batch, and per-sample outputs (TD errors, `reduction="none"`) keep the batch shape.
 """
 
 import contextlib
 import copy
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -20,7 +24,8 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional
-from torchrl.objectives import LossModule
+from torchrl.data import Bounded, Composite
+from torchrl.objectives import LossModule, ValueEstimators
 
 from tonic_trl.models import direct
 from tonic_trl.models.ensemble import Ensemble
@@ -46,6 +51,14 @@ def _evaluate_on_tensordict(network, inputs, out_key):
     return network(TensorDict(dict(inputs), batch_size=batch)).get(out_key)
 
 
+def entry(tensordict, key, reader):
+    """`tensordict`'s `key` entry; a KeyError naming the key where the batch has none."""
+    value = tensordict.get(key)
+    if value is None:
+        raise KeyError(f"{reader} reads {key!r}, which the batch does not have")
+    return value
+
+
 class _Reading:
     """How a loss reads one network, decided once per network object (`OffPolicyLoss.reading`):
     a plain TensorDictModule's module is called on the batch's entries by its in_keys (what
@@ -62,9 +75,16 @@ class _Reading:
     def __call__(self, tensordict, out_key, replaced_key=None, replaced=None):
         """The output for the entries of `tensordict`, `replaced` standing for `replaced_key`'s."""
         arguments = [replaced if key == replaced_key else tensordict.get(key) for key in self.in_keys]
-        if self.module is not None:
-            return self.module(*arguments)
-        return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
+        try:
+            if self.module is not None:
+                return self.module(*arguments)
+            return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
+        except Exception:  # a missing input fails in the network: name it instead (no cost when none is)
+            for key, argument in zip(self.in_keys, arguments):
+                if argument is None:
+                    raise KeyError(f"{type(self.network).__name__} reads {key!r} (its in_keys), "
+                                   f"which the batch does not have") from None
+            raise
 
 
 def direct_calls(loss, enabled=True):
@@ -142,6 +162,68 @@ def no_weight_gradients(module):
             parameter.requires_grad_(True)
 
 
+def action_spec_leaf(action_spec=None, actor=None, action_key="action"):
+    """(the action's spec, the dims of the Composite holding it): from `action_spec`, else
+    the actor's `spec` (TorchRL's `Actor(spec=...)`); (None, 0) where neither has one."""
+    spec = action_spec if action_spec is not None else getattr(actor, "spec", None)
+    if isinstance(spec, Composite):
+        return (spec[action_key], spec.ndim) if action_key in spec.keys(True) else (None, 0)
+    return spec, 0
+
+
+def action_bounds(action_spec=None, bounds=None, actor=None, action_key="action"):
+    """(low, high) of the actions: `bounds`, else `action_spec` (TorchRL's: a Bounded spec, or
+    a Composite holding one at `action_key`), else the actor's `spec` where it is Bounded;
+    None where none is given (Tonic's stack: [-1, 1])."""
+    if bounds is not None and action_spec is not None:
+        raise ValueError("give the action bounds as bounds or as action_spec, not both")
+    if bounds is not None:
+        low, high = bounds
+        return low, high
+    spec, _ = action_spec_leaf(action_spec, actor, action_key)
+    if isinstance(spec, Bounded):
+        return spec.space.low, spec.space.high
+    if action_spec is not None:
+        raise ValueError(f"action_spec must be a Bounded spec (or a Composite holding one at {action_key!r}), "
+                         f"not {type(spec).__name__}")
+    return None
+
+
+def action_size(action_spec=None, actor=None, action_key="action"):
+    """The number of action entries per sample from the action's spec (see `action_spec_leaf`), or None."""
+    spec, container_dims = action_spec_leaf(action_spec, actor, action_key)
+    return None if spec is None else spec.shape[container_dims:].numel()
+
+
+_DISTANCES = {"l2": lambda errors: errors.square(), "l1": lambda errors: errors.abs(),
+              "smooth_l1": lambda errors: functional.smooth_l1_loss(errors, torch.zeros_like(errors),
+                                                                    reduction="none")}
+
+
+def distance(errors, loss_function):
+    """rho(Q - y) per sample: TorchRL's `distance_loss` functions ("l2", "l1", "smooth_l1") of the errors."""
+    return _DISTANCES[loss_function](errors)
+
+
+_REDUCTIONS = ("mean", "sum", "none")
+
+
+def reduce_batch(values, reduction):
+    """Per-sample values [*batch] -> their mean over every batch dim ("mean"), their sum
+    ("sum") or themselves ("none"), as TorchRL's `reduction`."""
+    if reduction == "mean":
+        return values.mean()
+    return values.sum() if reduction == "sum" else values
+
+
+def reduce_critics(values, reduction):
+    """Per-critic, per-sample values [N, *batch] -> the sum over the critics (dim 0) of
+    `reduce_batch` over the batch dims (1, ...)."""
+    if reduction == "mean":
+        return values.flatten(1).mean(1).sum()
+    return values.sum() if reduction == "sum" else values.sum(0)
+
+
 class ActorCriticLoss(LossModule):
     """The protocol of every loss an agent steps: `critic_loss(td)` and `actor_loss(td)` each
     return a dict of loss_* entries and metrics, which the agent steps in its own order
@@ -170,11 +252,32 @@ class OffPolicyLoss(ActorCriticLoss):
     losses do. The targets are frozen copies; their parameters are exposed as
     `target_actor_network_params` / `target_qvalue_network_params` (the same tensors), next
     to `actor_network_params` / `qvalue_network_params`, which is what SoftUpdate steps.
+    With `target_actor` / `target_qvalue` False (TorchRL's `delay_actor` / `delay_qvalue`)
+    the online network stands for its target (read without gradient) and has no copy.
+
+    The Bellman target's discount d is the batch's ("next", "discount") where it has one
+    (`replays.Buffer`: gamma^k (1 - terminated)), else gamma^k (1 - ("next", "terminated"))
+    with k its "steps_to_next_obs" (TorchRL's `MultiStep`) or 1. `loss_function` is TorchRL's
+    rho of the critic errors ("l2", "l1", "smooth_l1"), `reduction` its "mean" / "sum" /
+    "none", `priority_key` the key the TD errors go to, `use_prioritized_weights` whether a
+    "priority_weight" entry weights the samples ("auto"/True: where the batch has one).
     """
 
+    default_value_estimator = ValueEstimators.TD0
+
     def __init__(self, actor_network, qvalue_network, num_qvalue_nets=1, target_coeff=0.005, gamma=0.99,
-                 target_actor=True):
+                 target_actor=True, *, target_qvalue=True, loss_function="l2", reduction="mean", priority_key=None,
+                 use_prioritized_weights="auto"):
         super().__init__()
+        if loss_function not in _DISTANCES:
+            raise ValueError(f"loss_function must be one of {', '.join(_DISTANCES)}, not {loss_function!r}")
+        reduction = "mean" if reduction is None else reduction
+        if reduction not in _REDUCTIONS:
+            raise ValueError(f"reduction must be one of {', '.join(_REDUCTIONS)}, not {reduction!r}")
+        self.loss_function, self.reduction = loss_function, reduction
+        self.use_prioritized_weights = use_prioritized_weights
+        if priority_key is not None:
+            self.set_keys(priority=priority_key)
         self.actor_network = actor_network
         networks = list(qvalue_network) if isinstance(qvalue_network, (list, tuple, nn.ModuleList)) \
             else [qvalue_network]
@@ -182,8 +285,12 @@ class OffPolicyLoss(ActorCriticLoss):
             networks = _fresh_copies(networks[0], num_qvalue_nets)
         self.qvalue_network = nn.ModuleList(networks)
         self.target_coeff, self.gamma = target_coeff, gamma
-        names = ("actor_network", "qvalue_network") if target_actor else ("qvalue_network",)
-        for name in names:  # the target modules stay out of the state_dict: their parameters are in it
+        delayed = {"actor_network": target_actor, "qvalue_network": target_qvalue}
+        names = [name for name, delay in delayed.items() if delay]
+        for name, delay in delayed.items():  # the target modules stay out of the state_dict
+            if not delay:
+                self.__dict__["target_" + name] = getattr(self, name)  # read without gradient
+                continue
             target = frozen_copy(getattr(self, name))
             self.__dict__["target_" + name] = target
             setattr(self, f"target_{name}_params", TensorDictParams(TensorDict.from_module(target), no_convert=True))
@@ -196,6 +303,7 @@ class OffPolicyLoss(ActorCriticLoss):
                     self._target_parameters.append(target)
         self.__dict__["_readings"] = {}  # id(network) -> its _Reading (a plain dict, not a registered module)
         self.writes_priority = True  # an agent turns it off when its replay reads no priorities
+        self.__dict__["_warned_multistep"] = False
 
     @property
     def actor_network_params(self):
@@ -206,39 +314,84 @@ class OffPolicyLoss(ActorCriticLoss):
         return TensorDict.from_module(self.qvalue_network)
 
     @property
+    def in_keys(self):
+        """The entries forward reads from a TorchRL batch: the networks' inputs, now and at
+        ("next", ...) (the action there is the actor's), the reward and the terminated flag.
+        Read where present, not listed: ("next", "discount") (which then stands for the
+        terminated flag and "steps_to_next_obs"), "steps_to_next_obs", "priority_weight"."""
+        keys = self.tensor_keys
+        observed = [*self.actor_network.in_keys, *(key for critic in self.qvalue_network for key in critic.in_keys)]
+        return list(dict.fromkeys([*observed, *(("next", key) for key in observed if key != keys.action),
+                                   ("next", keys.reward), ("next", keys.terminated)]))
+
+    @property
     def out_keys(self):
         return ["loss_actor", "loss_qvalue"]
 
     @torch.no_grad()
     def update_targets(self):
         """target <- (1 - target_coeff) target + target_coeff online (what SoftUpdate(tau) does)."""
-        torch._foreach_lerp_(self._target_parameters, self._online_parameters, self.target_coeff)
+        if self._target_parameters:
+            torch._foreach_lerp_(self._target_parameters, self._online_parameters, self.target_coeff)
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        """TorchRL's value-estimator call, for the one estimator these losses have: TD(0)
+        (r + d Q'(s', a'), n-step through the batch's discount), whose `gamma` it sets."""
+        hyperparams.pop("device", None)
+        others = sorted(set(hyperparams) - {"gamma"})
+        if value_type not in (None, ValueEstimators.TD0) or others:
+            asked = ", ".join(others) if value_type in (None, ValueEstimators.TD0) else value_type
+            raise NotImplementedError(f"{type(self).__name__}'s target is TD(0) with a gamma (n-step returns come "
+                                      f"from the batch's discount): {asked} is not supported")
+        if "gamma" in hyperparams:
+            self.gamma = float(hyperparams["gamma"])
+        self.value_type = ValueEstimators.TD0
+        return self
 
     # Reading the batch.
     def discount(self, tensordict):
-        """d: the replay's ("next", "discount") = gamma^k (1 - terminated), else gamma (1 - terminated)."""
+        """d [*batch]: the batch's ("next", "discount"), else gamma^k (1 - ("next", "terminated")),
+        k its "steps_to_next_obs" (TorchRL's MultiStep), or 1 without."""
         keys = self.tensor_keys
         discount = tensordict.get(("next", keys.discount), None)
         if discount is None:
-            discount = self.gamma * (~tensordict.get(("next", keys.terminated))).to(torch.float32)
+            nonterminal = (~entry(tensordict, ("next", keys.terminated), type(self).__name__)).to(torch.float32)
+            steps = tensordict.get(keys.steps_to_next_obs, None)
+            if steps is None:
+                discount = self.gamma * nonterminal
+            else:
+                self._warn_multistep()
+                discount = self.gamma ** steps.reshape(nonterminal.shape) * nonterminal
         return discount[..., 0]
 
+    def _warn_multistep(self):
+        if not self._warned_multistep:
+            self.__dict__["_warned_multistep"] = True
+            warnings.warn("a batch with steps_to_next_obs and no ('next', 'discount'): TorchRL's MultiStep keeps "
+                          "('next', 'terminated') of a window's first step, so a window that reaches a termination "
+                          "bootstraps from the terminal state; tonic_trl.losses.MultiStep (or replays.Buffer) "
+                          "gives Tonic's n-step targets", stacklevel=3)
+
     def reward(self, tensordict):
-        return tensordict.get(("next", self.tensor_keys.reward))[..., 0]
+        return entry(tensordict, ("next", self.tensor_keys.reward), type(self).__name__)[..., 0]
+
+    def next_state(self, tensordict):
+        return entry(tensordict, "next", type(self).__name__)
 
     def reduce(self, losses, td_errors, tensordict):
-        """The critic loss from per-critic, per-sample losses [N, B]: the sum over critics of
-        the batch mean, each sample weighted by the batch's importance weight, if any
-        (prioritized replay). The per-sample TD errors [N, B] (their largest over the
-        critics) go to the batch's priority entry: `td_errors` is a function giving them,
-        called (without gradient) only while `writes_priority` is on; the agents turn it off
-        when their replay has no priorities to update, so that nothing computes what nothing reads."""
+        """The critic loss from per-critic, per-sample losses [N, *batch]: each sample weighted
+        by the batch's importance weight [*batch], if any (prioritized replay), then
+        `reduce_critics` (default: the sum over critics of the batch mean). The per-sample TD
+        errors [N, *batch] (their largest over the critics, [*batch]) go to the batch's
+        priority entry: `td_errors` is a function giving them, called (without gradient) only
+        while `writes_priority` is on; the agents turn it off when their replay has no
+        priorities to update, so that nothing computes what nothing reads."""
         keys = self.tensor_keys
         if self.writes_priority:
             with torch.no_grad():
                 tensordict.set(keys.priority, td_errors().max(0).values)
-        weights = tensordict.get(keys.priority_weight, None)
-        return (losses if weights is None else losses * weights).mean(-1).sum()
+        weights = tensordict.get(keys.priority_weight, None) if self.use_prioritized_weights else None
+        return reduce_critics(losses if weights is None else losses * weights, self.reduction)
 
     # The networks.
     @staticmethod
@@ -271,12 +424,16 @@ class OffPolicyLoss(ActorCriticLoss):
         actor = self.target_actor_network if target else self.actor_network
         return self.reading(actor)(tensordict, self.tensor_keys.action)
 
+    @property
+    def value_key(self):
+        """The key a critic writes its output to."""
+        return self.tensor_keys.state_action_value
+
     def critic_outputs(self, tensordict, action=None, target=False, first=False):
         """Every critic's output at (s, a) (a: the batch's action unless given), [N, *batch, K];
         with first=True critic 1's alone, [1, *batch, K], with its weights as constants."""
         readings = [self.reading(critic) for critic in (self.target_qvalue_network if target else self.qvalue_network)]
-        keys = self.tensor_keys
-        value_key, action_key = keys.state_action_value, None if action is None else keys.action
+        value_key, action_key = self.value_key, None if action is None else self.tensor_keys.action
         if first:
             reading = readings[0]
             if reading.stacked:

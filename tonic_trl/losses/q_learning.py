@@ -2,12 +2,13 @@
 discretized continuous actions (`DecQNLoss`), as TorchRL `LossModule`s.
 
 The Q network is a TensorDict module reading the observation and writing "action_value":
-[B, n] for n actions (DQN), [B, D, bins] for D action dimensions (DecQN). Both read it as
-per-dimension values Q_d(s, k) of shape [B, D, K] (DQN: D = 1, K = n), with the joint value
-Q(s, a) = mean_d Q_d(s, a_d): with one dimension this is DQN's Q(s, a), so `DQNLoss` is
-`DecQNLoss` with one dimension. The batch is `replays.Buffer`'s (n-step reward and
-("next", "discount") = gamma^k (1 - terminated), so a timeout bootstraps and a termination
-does not); `OffPolicyLoss` gives the target copy, the discount and the priorities.
+[*batch, n] for n actions (DQN), [*batch, D, bins] for D action dimensions (DecQN). Both read
+it as per-dimension values Q_d(s, k) of shape [*batch, D, K] (DQN: D = 1, K = n), with the
+joint value Q(s, a) = mean_d Q_d(s, a_d): with one dimension this is DQN's Q(s, a), so
+`DQNLoss` is `DecQNLoss` with one dimension. The batch is `replays.Buffer`'s (n-step reward
+and ("next", "discount") = gamma^k (1 - terminated), so a timeout bootstraps and a
+termination does not) or a TorchRL replay's (`OffPolicyLoss.discount`); `OffPolicyLoss`
+gives the target copy, the discount and the priorities.
 
 TorchRL's DQNLoss was not used: its target comes from a TD0 estimator over
 ("next", "terminated") with gamma per step, not from the replay's n-step discount.
@@ -18,51 +19,69 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
-from torch.nn import functional
 
-from tonic_trl.losses.common import OffPolicyLoss
-from tonic_trl.losses.deterministic import DDPGLoss
+from tonic_trl.losses.common import OffPolicyLoss, distance, entry
 from tonic_trl.models.q_values import value_bins
 
-_ELEMENT_LOSSES = {"l2": lambda errors: errors.square(),
-                   "smooth_l1": lambda errors: functional.smooth_l1_loss(errors, torch.zeros_like(errors),
-                                                                         reduction="none")}
+_ACTION_SPACES = (None, "one_hot", "one-hot", "categorical")
 
 
 def chosen_values(values, indices):
-    """Q(s, a) = mean_d Q_d(s, a_d), for values [B, D, K] and indices [B, D]."""
+    """Q(s, a) = mean_d Q_d(s, a_d), for values [*batch, D, K] and indices [*batch, D]."""
     return values.gather(-1, indices[..., None])[..., 0].mean(-1)
 
 
 def greedy_indices(values):
-    """argmax_k Q_d(s, k) per dimension: [B, D, K] -> [B, D] (the joint argmax of a mean of
-    per-dimension terms)."""
+    """argmax_k Q_d(s, k) per dimension: [*batch, D, K] -> [*batch, D] (the joint argmax of a
+    mean of per-dimension terms)."""
     return values.argmax(-1)
 
 
 class DQNLoss(OffPolicyLoss):
     """Double DQN (van Hasselt et al., 2016, https://arxiv.org/abs/1509.06461) with n-step returns:
     a* = argmax_a Q(s', a) (online network; the target network's own argmax with `double=False`),
-    y = r + d Q'(s', a*), loss = mean_B rho(Q(s, a) - y), rho the Huber ("smooth_l1", as
-    DQN's clipped error and SB3) or squared ("l2") error.
+    y = r + d Q'(s', a*), loss = mean_batch rho(Q(s, a) - y), rho the Huber ("smooth_l1", as
+    DQN's clipped error and SB3), squared ("l2") or absolute ("l1") error.
 
     `actor_network` is the greedy actor over the same Q network (it acts, it is not trained);
-    `update_targets()` copies the online weights every `target_update_interval` calls or, with
-    None, moves the target by `target_coeff` (Polyak). TorchRL's SoftUpdate/HardUpdate find
-    the target as `target_qvalue_network_params` too."""
+    `DQNLoss(value_network)`, TorchRL's form, reads one network as both. `update_targets()`
+    copies the online weights every `target_update_interval` calls or, with None, moves the
+    target by `target_coeff` (Polyak). TorchRL's SoftUpdate/HardUpdate find the target as
+    `target_qvalue_network_params` too. The batch's actions are indices ([*batch] or
+    [*batch, 1]) or one-hot ([*batch, n], TorchRL's QValueModule default), told apart by
+    their shape (`action_space` is accepted and checked, not needed). TorchRL's keywords:
+    `double_dqn` (our `double`), `delay_value` (a target network), and `OffPolicyLoss`'s."""
 
     @dataclass
-    class _AcceptedKeys(DDPGLoss._AcceptedKeys):
-        state_action_value: NestedKey = "action_value"  # Q(s, .) over every action, TorchRL's DQN key
+    class _AcceptedKeys:
+        action_value: NestedKey = "action_value"  # Q(s, .) over every action
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        discount: NestedKey = "discount"
+        terminated: NestedKey = "terminated"
+        done: NestedKey = "done"  # TorchRL's; not read (a truncation bootstraps)
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
+        priority: NestedKey = "td_error"
+        priority_weight: NestedKey = "priority_weight"
+        value: NestedKey = "chosen_action_value"  # TorchRL's: not read or written
+        advantage: NestedKey = "advantage"  # TorchRL's: not read or written
+        value_target: NestedKey = "value_target"  # TorchRL's: not read or written
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, qvalue_network, gamma=0.99, loss_function="smooth_l1", double=True,
-                 target_update_interval=None, target_coeff=0.005):
-        super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma, target_actor=False)
-        if loss_function not in _ELEMENT_LOSSES:
-            raise ValueError(f"loss_function must be one of {', '.join(_ELEMENT_LOSSES)}, not {loss_function!r}")
-        self.loss_function, self.double = loss_function, double
+    def __init__(self, actor_network, qvalue_network=None, gamma=0.99, loss_function="smooth_l1", double=None,
+                 target_update_interval=None, target_coeff=0.005, *, value_network=None, double_dqn=None,
+                 delay_value=True, action_space=None, **options):
+        if value_network is not None:  # TorchRL's keyword for its one network
+            qvalue_network = value_network if qvalue_network is None else qvalue_network
+        qvalue_network = actor_network if qvalue_network is None else qvalue_network
+        super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma, target_actor=False,
+                         target_qvalue=delay_value, loss_function=loss_function, **options)
+        if double is not None and double_dqn is not None and double != double_dqn:
+            raise ValueError("double and double_dqn name one option: give one")
+        self.double = next((value for value in (double, double_dqn) if value is not None), True)
+        if action_space not in _ACTION_SPACES and not hasattr(action_space, "shape"):
+            raise ValueError(f"action_space must be 'one_hot', 'categorical' or a spec, not {action_space!r}")
         self.target_update_interval = target_update_interval
         self.target_updates = 0  # calls of update_targets, saved (periodic copies resume on time)
 
@@ -71,23 +90,34 @@ class DQNLoss(OffPolicyLoss):
         keys = self.tensor_keys
         observed = [key for critic in self.qvalue_network for key in critic.in_keys]
         return list(dict.fromkeys([*observed, keys.action, *(("next", key) for key in observed),
-                                   ("next", keys.reward), ("next", keys.discount)]))
+                                   ("next", keys.reward), ("next", keys.terminated)]))
 
     @property
     def out_keys(self):
         return ["loss_qvalue"]
 
+    @property
+    def value_key(self):
+        return self.tensor_keys.action_value
+
     def values(self, tensordict, target=False):
-        """Q_d(s, k) [B, D, K] of the online (or target) network."""
+        """Q_d(s, k) [*batch, D, K] of the online (or target) network."""
         return self.critic_outputs(tensordict, target=target)[0][..., None, :]
 
-    def indices(self, actions):
-        """The batch's actions as indices [B, D]: DQN's action index, one dimension."""
+    def indices(self, actions, values=None):
+        """The batch's actions as indices [*batch, D]: DQN's action index, one dimension, from an
+        index [*batch] or, given the values [*batch, 1, n] they index, [*batch, 1] or a one-hot
+        [*batch, n] (for n = 1 both are index 0)."""
+        if values is not None:
+            if actions.shape == values.shape[:-2] + values.shape[-1:]:  # one-hot over the n actions
+                return actions.argmax(-1)[..., None]
+            if actions.shape == values.shape[:-1]:  # [*batch, 1]
+                return actions.to(torch.int64)
         return actions.to(torch.int64)[..., None]
 
     def target_values(self, tensordict):
-        """y = r + d Q'(s', a*), [B]."""
-        next_state = tensordict.get("next")
+        """y = r + d Q'(s', a*), [*batch]."""
+        next_state = self.next_state(tensordict)
         next_values = self.values(next_state, target=True)
         chooser = self.values(next_state) if self.double else next_values
         return self.reward(tensordict) + self.discount(tensordict) * chosen_values(next_values, greedy_indices(chooser))
@@ -95,9 +125,11 @@ class DQNLoss(OffPolicyLoss):
     def critic_loss(self, tensordict):
         with torch.no_grad():
             targets = self.target_values(tensordict)
-        values = chosen_values(self.values(tensordict), self.indices(tensordict.get(self.tensor_keys.action)))
+        values = self.values(tensordict)
+        values = chosen_values(values, self.indices(entry(tensordict, self.tensor_keys.action, type(self).__name__),
+                                                    values))
         errors = values - targets
-        loss = self.reduce(_ELEMENT_LOSSES[self.loss_function](errors)[None], lambda: errors.abs()[None], tensordict)
+        loss = self.reduce(distance(errors, self.loss_function)[None], lambda: errors.abs()[None], tensordict)
         return {"loss_qvalue": loss, "q": values.detach().mean()}
 
     def actor_loss(self, tensordict):
@@ -112,7 +144,7 @@ class DQNLoss(OffPolicyLoss):
         self.target_updates += 1
         if self.target_update_interval is None:
             return super().update_targets()
-        if self.target_updates % self.target_update_interval == 0:
+        if self.target_updates % self.target_update_interval == 0 and self._target_parameters:
             torch._foreach_copy_(self._target_parameters, self._online_parameters)
 
     def get_extra_state(self):
@@ -125,14 +157,14 @@ class DQNLoss(OffPolicyLoss):
 class DecQNLoss(DQNLoss):
     """DecQN (Seyde et al., 2023, https://arxiv.org/abs/2210.12566): DQNLoss over D action
     dimensions of `bins` values each in [-1, 1], with Q(s, a) = mean_d Q_d(s, a_d) and the
-    greedy a* taken per dimension. The batch's actions (in [-1, 1]) are read as their bins."""
+    greedy a* taken per dimension. The batch's actions (in [-1, 1], [*batch, D]) are read as their bins."""
 
-    def __init__(self, actor_network, qvalue_network, bins=3, **kwargs):
+    def __init__(self, actor_network, qvalue_network=None, bins=3, **kwargs):
         super().__init__(actor_network, qvalue_network, **kwargs)
         self.bins = bins
 
     def values(self, tensordict, target=False):
         return self.critic_outputs(tensordict, target=target)[0]
 
-    def indices(self, actions):
+    def indices(self, actions, values=None):
         return value_bins(actions, self.bins)
