@@ -3,7 +3,10 @@
 Each one is a TensorDict module built with its hyperparameters and bound later by the
 agent with `initialize(policy, action_size, seed)`. While its step counter is at most
 `start_steps` it writes uniform actions in [-1, 1] without running the policy; after
-that it runs the policy (which writes "action") and changes its action. Noise and
+that it runs the policy (which writes "action") and changes its action, clipped to
+[-1, 1]. The bounds are [-1, 1] (Tonic's stack rescales the env's actions to them) unless
+an `action_spec` (TorchRL's Bounded spec) is given, or the policy has a Bounded `spec`
+(TorchRL's `Actor(spec=...)`): then the warm-up is uniform in, and the clipping to, its bounds. Noise and
 warm-up come from the module's own generator, saved in its state_dict with the counter.
 
 The counter is Tonic's: env steps summed over workers before the current step. The
@@ -21,28 +24,33 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import devices, seeding
+from tonic_trl.losses.common import action_bounds
 from tonic_trl.models import direct
 from tonic_trl.models.policies import without_grad
 
 
 class NoActionNoise(TensorDictModuleBase):
-    """Uniform actions until `start_steps`, then the policy's actions clipped to [-1, 1]
-    (for SAC: a sample of its stochastic policy)."""
+    """Uniform actions until `start_steps`, then the policy's actions clipped to [-1, 1] or the
+    bounds of `action_spec` (for SAC: a sample of its stochastic policy)."""
 
     in_keys = ["observation"]
     out_keys = ["action"]
 
-    def __init__(self, start_steps=20000):
+    def __init__(self, start_steps=20000, action_spec=None):
         super().__init__()
         self.start_steps = start_steps
+        self.action_spec = action_spec
         self.steps = 0
-        self.generator = None
+        self.generator = self.bounds = None
 
     def initialize(self, policy, action_size, seed=None):
         object.__setattr__(self, "policy", policy)  # by reference: its weights are the agent's
         self.action_size = action_size
         self.in_keys = list(dict.fromkeys([*self.in_keys, *policy.in_keys]))
         self.generator = seeding.generator(seed, devices.device_of(policy))  # on the policy's device
+        bounds = action_bounds(self.action_spec, None, policy)
+        self.bounds = None if bounds is None else tuple(
+            torch.as_tensor(bound, dtype=torch.float32, device=self.generator.device) for bound in bounds)
         self.steps = 0
         return self
 
@@ -70,13 +78,18 @@ class NoActionNoise(TensorDictModuleBase):
         return tensordict
 
     def warmup_actions(self, tensordict):
-        """Uniform actions in [-1, 1] for every worker of `tensordict`."""
+        """Uniform actions in [-1, 1] (or the bounds) for every worker of `tensordict`."""
         shape = (*tensordict.batch_size, self.action_size)
-        return torch.rand(shape, generator=self.generator, device=self.generator.device) * 2 - 1
+        uniform = torch.rand(shape, generator=self.generator, device=self.generator.device)
+        if self.bounds is None:
+            return uniform * 2 - 1
+        low, high = self.bounds
+        return low + uniform * (high - low)
 
     def explore(self, actions, tensordict, steps):
-        """The policy's `actions` with the module's noise, clipped to [-1, 1]."""
-        return self.noisy(actions, tensordict).clamp(-1, 1)
+        """The policy's `actions` with the module's noise, clipped to [-1, 1] (or the bounds)."""
+        noisy = self.noisy(actions, tensordict)
+        return noisy.clamp(-1, 1) if self.bounds is None else noisy.clamp(*self.bounds)
 
     def noisy(self, actions, tensordict):
         return actions
@@ -90,10 +103,10 @@ class NoActionNoise(TensorDictModuleBase):
 
 
 class NormalActionNoise(NoActionNoise):
-    """clip(policy + scale * N(0, 1), -1, 1)."""
+    """clip(policy + scale * N(0, 1), low, high)."""
 
-    def __init__(self, scale=0.1, start_steps=20000):
-        super().__init__(start_steps)
+    def __init__(self, scale=0.1, start_steps=20000, action_spec=None):
+        super().__init__(start_steps, action_spec)
         self.scale = scale
 
     def noisy(self, actions, tensordict):
@@ -101,14 +114,14 @@ class NormalActionNoise(NoActionNoise):
 
 
 class OrnsteinUhlenbeckActionNoise(NoActionNoise):
-    """clip(policy + noise, -1, 1) with noise <- noise - theta * noise * dt +
+    """clip(policy + noise, low, high) with noise <- noise - theta * noise * dt +
     scale * sqrt(dt) * clip(N(0, 1), -clip, clip), restarted at 0 for each worker whose
     episode starts (step_count == 0)."""
 
     in_keys = ["observation", "step_count"]
 
-    def __init__(self, scale=0.1, clip=2, theta=0.15, dt=0.01, start_steps=20000):
-        super().__init__(start_steps)
+    def __init__(self, scale=0.1, clip=2, theta=0.15, dt=0.01, start_steps=20000, action_spec=None):
+        super().__init__(start_steps, action_spec)
         self.scale, self.clip, self.theta, self.dt = scale, clip, theta, dt
         self.noise = None
 
