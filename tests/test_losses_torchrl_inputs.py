@@ -421,6 +421,9 @@ def test_dqn_takes_one_hot_and_index_actions():
     for actions in (index, index[:, None], functional.one_hot(index, N_ACTIONS)):
         output = make()(batch.clone().set("action", actions))
         torch.testing.assert_close(output["loss_qvalue"], expected, **EXACT)
+    torch.manual_seed(0)
+    by_keyword = losses.DQNLoss(value_network=q_actor())  # TorchRL's keyword for its one network
+    torch.testing.assert_close(by_keyword(batch.clone())["loss_qvalue"], expected, **EXACT)
 
 
 # 5. TorchRL's constructor keywords, against TorchRL's own losses.

@@ -44,7 +44,7 @@ class DQNLoss(OffPolicyLoss):
     DQN's clipped error and SB3), squared ("l2") or absolute ("l1") error.
 
     `actor_network` is the greedy actor over the same Q network (it acts, it is not trained);
-    `DQNLoss(value_network)`, TorchRL's form, reads one network as both. `update_targets()`
+    `DQNLoss(value_network)` (or `value_network=`), TorchRL's form, reads one network as both. `update_targets()`
     copies the online weights every `target_update_interval` calls or, with None, moves the
     target by `target_coeff` (Polyak). TorchRL's SoftUpdate/HardUpdate find the target as
     `target_qvalue_network_params` too. The batch's actions are indices ([*batch] or
@@ -69,12 +69,14 @@ class DQNLoss(OffPolicyLoss):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, qvalue_network=None, gamma=0.99, loss_function="smooth_l1", double=None,
+    def __init__(self, actor_network=None, qvalue_network=None, gamma=0.99, loss_function="smooth_l1", double=None,
                  target_update_interval=None, target_coeff=0.005, *, value_network=None, double_dqn=None,
                  delay_value=True, action_space=None, **options):
-        if value_network is not None:  # TorchRL's keyword for its one network
-            qvalue_network = value_network if qvalue_network is None else qvalue_network
-        qvalue_network = actor_network if qvalue_network is None else qvalue_network
+        qvalue_network = next((network for network in (qvalue_network, value_network, actor_network)
+                               if network is not None), None)  # TorchRL's one network, or ours
+        if qvalue_network is None:
+            raise TypeError("DQNLoss needs its Q network: DQNLoss(value_network) or DQNLoss(actor, qvalue_network)")
+        actor_network = qvalue_network if actor_network is None else actor_network
         super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma, target_actor=False,
                          target_qvalue=delay_value, loss_function=loss_function, **options)
         if double is not None and double_dqn is not None and double != double_dqn:
