@@ -20,7 +20,8 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional
-from torchrl.objectives import LossModule
+from torchrl.objectives import A2CLoss, LossModule, ValueEstimators
+from torchrl.objectives.utils import dispatch_value_estimator
 
 from tonic_trl.models import direct
 from tonic_trl.models.ensemble import Ensemble
@@ -75,8 +76,9 @@ def direct_calls(loss, enabled=True):
 
 
 def inputs(network, tensordict, **replaced):
-    """The entries of `tensordict` that `network` reads, with some replaced (e.g. the action)."""
-    return {key: replaced[key] if key in replaced else tensordict.get(key) for key in network.in_keys}
+    """The entries of `tensordict` that `network` reads, with some replaced (e.g. the action);
+    a missing one raises a KeyError naming it."""
+    return {key: replaced[key] if key in replaced else tensordict[key] for key in network.in_keys}
 
 
 def distribution(actor, tensordict):
@@ -97,20 +99,52 @@ def gaussian(distribution):
     return distribution
 
 
+_DISCRETE = (torch.distributions.Categorical, torch.distributions.OneHotCategorical)
+
+
 def categorical(distribution):
-    """Whether a policy's distribution is over discrete actions (an index per sample)."""
-    return isinstance(distribution, torch.distributions.Categorical)
+    """Whether a policy's distribution is over discrete actions: a Categorical (an index per
+    sample) or a one-hot one (TorchRL's OneHotCategorical, torch's)."""
+    return isinstance(distribution, _DISCRETE)
+
+
+def categorical_class(distribution_class):
+    """Whether an actor's `distribution_class` is one of `categorical`'s."""
+    return isinstance(distribution_class, type) and issubclass(distribution_class, _DISCRETE)
 
 
 def log_prob(distribution, actions):
-    """log pi(a | s) summed over the action dims, whichever way the distribution reports it
-    (a categorical's index actions have no action dim)."""
+    """log pi(a | s), one per sample: summed over the action dims where the distribution gives
+    them one by one (torch's Normal), as given where it sums them itself (IndependentNormal,
+    TanhNormal, the categoricals). An index action with a trailing dim of 1 loses it (torch's
+    Categorical would broadcast it against the batch)."""
+    if categorical(distribution):
+        if actions.dim() > len(distribution.batch_shape) + len(distribution.event_shape):
+            actions = actions.squeeze(-1)
+        return distribution.log_prob(actions)
     value = distribution.log_prob(actions)
-    return value.sum(-1) if value.dim() == actions.dim() and not categorical(distribution) else value
+    return value.sum(-1) if value.dim() == actions.dim() else value
+
+
+def shaped(value, shape, key, summed=False):
+    """The batch's entry `key` in `shape`: as it is, with TorchRL's trailing dim of 1 ([..., 1])
+    taken off or put on, or, `summed`, summed over a last dim of its own (a log-prob per action
+    dim, as a collector writes torch's Normal's); any other shape is refused."""
+    if value.shape == shape:
+        return value
+    if value.dim() == len(shape) + 1 and value.shape[:-1] == shape:
+        if value.shape[-1] == 1:
+            return value.squeeze(-1)
+        if summed:
+            return value.sum(-1)
+    elif len(shape) == value.dim() + 1 and shape[-1] == 1 and shape[:-1] == value.shape:
+        return value.unsqueeze(-1)
+    raise ValueError(f"the batch's {key!r} has shape {tuple(value.shape)}: expected {tuple(shape)}, one per sample"
+                     f"{' (or one per action dim, [..., A])' if summed else ''}")
 
 
 def entropy(distribution):
-    """The policy's entropy: a categorical's, or the mean over dims of the Gaussian's under it."""
+    """The policy's entropy: a categorical's, or the per-dim entropy of the Gaussian under it."""
     return distribution.entropy() if categorical(distribution) else gaussian(distribution).entropy()
 
 
@@ -301,9 +335,14 @@ def _fresh_copies(network, number):
     return copies
 
 
-def value_regression(values, returns):
-    """Tonic's VRegression: mean((V(s) - G)^2)."""
-    return functional.mse_loss(values, returns)
+_DISTANCES = {"l2": functional.mse_loss, "l1": functional.l1_loss, "smooth_l1": functional.smooth_l1_loss}
+_REDUCTIONS = {"mean": torch.mean, "sum": torch.sum}
+
+
+def value_regression(values, returns, distance=functional.mse_loss, reduction="mean"):
+    """Tonic's VRegression, mean((V(s) - G)^2); TorchRL's other distances (`_DISTANCES`) and
+    the sum over the batch on request."""
+    return distance(values, returns, reduction=reduction)
 
 
 def approximate_kl(old_log_prob, log_prob):
@@ -311,22 +350,46 @@ def approximate_kl(old_log_prob, log_prob):
     return (old_log_prob - log_prob.detach()).mean()
 
 
+def standardized(advantage):
+    """(A - mean A) / max(std A, float32 resolution), over the whole batch: what TorchRL's
+    `normalize_advantage` does to a batch of more than one sample."""
+    if advantage.numel() <= 1:
+        return advantage
+    return (advantage - advantage.mean()) / advantage.std().clamp_min(torch.finfo(torch.float).resolution)
+
+
+def _next(key):
+    return ("next", *key) if isinstance(key, tuple) else ("next", key)
+
+
 class OnPolicyLoss(ActorCriticLoss):
     """An actor and its state-value critic trained on a segment: the base of A2C's, PPO's and
     TRPO's losses, which differ only in `actor_loss`.
 
-    `actor_network` is a ProbabilisticActor over a Gaussian (Normal, IndependentNormal or
-    TanhNormal, read through `get_dist`) or a Categorical (discrete actions);
-    `critic_network` is a TensorDict module (e.g. a ValueOperator) writing V(s) [..., 1].
-    The segment holds the actions, their advantages A, the lambda-returns G and
-    log pi_old(a|s), written by `record_old_policy` when the segment was collected.
+    `actor_network` is a ProbabilisticActor over a Gaussian (torch's Normal, IndependentNormal
+    or TanhNormal, read through `get_dist`) or a categorical (Categorical with index actions,
+    OneHotCategorical with one-hot ones); `critic_network` is a TensorDict module (e.g. a
+    ValueOperator) writing V(s) [..., 1]. The batch, of any batch shape, holds the actions,
+    their advantages A, the lambda-returns G and log pi_old(a|s), one per sample, or one per
+    action dim as a collector writes torch's Normal's (summed over the dims, as the policy's
+    are); `record_old_policy` writes it, or a TorchRL collector does. Every mean is over the
+    whole batch, so a [T, B] batch gives the loss of the flattened one.
 
-    `critic_loss(td)`: Tonic's VRegression, loss_critic = mean((V(s) - G)^2), and "v", the mean
-    V(s); `values(td)` is V(s), which the returns bootstrap from. `actor_loss(td)`: the
-    subclass's loss_objective, minus `entropy_coeff` times the mean entropy (0, as in Tonic).
+    `critic_loss(td)`: Tonic's VRegression, loss_critic = critic_coeff mean((V(s) - G)^2), and
+    "v", the mean V(s); `values(td)` is V(s), which the returns bootstrap from. `actor_loss(td)`:
+    the subclass's loss_objective, minus `entropy_coeff` times the mean entropy (0, as in Tonic).
     Log-probs are summed over the action dims; the metrics' entropy and std are those of the
     Gaussian under the policy, averaged over dims and batch as Tonic's torch code does (a
     categorical's entropy is averaged over the batch; it has no std).
+
+    TorchRL's keywords: `entropy_bonus` (False: no entropy term), `critic_coeff` (None: 1),
+    `loss_critic_type` ("l2", Tonic's; "l1", "smooth_l1"), `normalize_advantage` (standardize A
+    in each batch, as TorchRL's ClipPPOLoss), `reduction` ("mean"; "sum" sums the loss_* terms
+    over the batch, the metrics stay means). Keys as TorchRL's A2CLoss (`set_keys`); the action
+    and log-prob keys are read from a ProbabilisticActor's, as TorchRL does.
+    `make_value_estimator(...)` builds one of TorchRL's estimators (GAE by default) as
+    TorchRL's A2CLoss does; `forward` then computes a batch's missing advantage and value target
+    with it (the agents compute Tonic's in `replays.Segment`).
     """
 
     @dataclass
@@ -336,23 +399,68 @@ class OnPolicyLoss(ActorCriticLoss):
         sample_log_prob: NestedKey = "action_log_prob"
         value: NestedKey = "state_value"
         value_target: NestedKey = "value_target"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
 
     default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.GAE
+    SUPPORTED_VALUE_ESTIMATORS = A2CLoss.SUPPORTED_VALUE_ESTIMATORS
 
-    def __init__(self, actor_network, critic_network, entropy_coeff=0.0):
+    def __init__(self, actor_network, critic_network, entropy_coeff=0.0, *, entropy_bonus=True, critic_coeff=None,
+                 loss_critic_type="l2", normalize_advantage=False, reduction=None):
         super().__init__()
         self.actor_network, self.critic_network = actor_network, critic_network
-        self.entropy_coeff = entropy_coeff
+        self.entropy_bonus = bool(entropy_bonus)
+        self.entropy_coeff = float(entropy_coeff or 0.0) if entropy_bonus else 0.0
+        self.critic_coeff = 1.0 if critic_coeff is None else float(critic_coeff)
+        if loss_critic_type not in _DISTANCES:
+            raise ValueError(f"loss_critic_type must be one of {sorted(_DISTANCES)}, not {loss_critic_type!r}")
+        self.loss_critic_type, self._distance = loss_critic_type, _DISTANCES[loss_critic_type]
+        self.normalize_advantage = bool(normalize_advantage)
+        self.reduction = "mean" if reduction is None else reduction
+        if self.reduction not in _REDUCTIONS:
+            raise ValueError(f"reduction must be 'mean' or 'sum', not {reduction!r} (the agents step scalar losses)")
+        self._reduce = _REDUCTIONS[self.reduction]
+        sample_keys, log_prob_keys = (getattr(actor_network, name, ()) for name in ("dist_sample_keys", "log_prob_keys"))
+        if len(sample_keys) == 1 and len(log_prob_keys) == 1:  # as TorchRL's losses read a ProbabilisticActor's
+            self.set_keys(action=sample_keys[0], sample_log_prob=log_prob_keys[0])
 
     @property
     def in_keys(self):
+        """What `forward` reads: the networks' inputs, the action and log pi_old(a|s), and A and G,
+        or, with a value estimator, what it reads to compute them."""
         keys = self.tensor_keys
-        return list(dict.fromkeys([*self.actor_network.in_keys, *self.critic_network.in_keys, keys.action,
-                                   keys.advantage, keys.sample_log_prob, keys.value_target]))
+        read = [*self.actor_network.in_keys, *self.critic_network.in_keys, keys.action, keys.sample_log_prob]
+        if self._value_estimator is None:
+            read += [keys.advantage, keys.value_target]
+        else:
+            read += [_next(key) for key in (*self.critic_network.in_keys, keys.reward, keys.done, keys.terminated)]
+        return list(dict.fromkeys(read))
 
     @property
     def out_keys(self):
         return ["loss_critic", "loss_objective"]
+
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        """One of TorchRL's value estimators (`SUPPORTED_VALUE_ESTIMATORS`, TorchRL's A2CLoss's;
+        GAE by default, with TorchRL's default hyperparameters), reading this loss's keys;
+        `forward` computes a batch's missing advantage and value target with it."""
+        value_type, hyperparams = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
+        if value_type is not None:
+            hyperparams.setdefault("device", self._default_device)
+            keys = self.tensor_keys
+            dispatch_value_estimator(self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, tensor_keys={
+                name: getattr(keys, name) for name in ("advantage", "value", "value_target", "reward", "done",
+                                                       "terminated", "sample_log_prob")}, **hyperparams)
+        return self
+
+    def forward(self, tensordict):
+        if self._value_estimator is not None and tensordict.get(self.tensor_keys.advantage, None) is None:
+            tensordict = tensordict.clone(False)  # the caller's batch is left as it was
+            with torch.no_grad():  # A and G are constants of the losses
+                self._value_estimator(tensordict)
+        return super().forward(tensordict)
 
     # The critic.
     def values(self, tensordict):
@@ -360,32 +468,37 @@ class OnPolicyLoss(ActorCriticLoss):
         return evaluate(self.critic_network, inputs(self.critic_network, tensordict), self.tensor_keys.value)
 
     def critic_loss(self, tensordict):
-        values = self.values(tensordict)
-        return {"loss_critic": value_regression(values, tensordict.get(self.tensor_keys.value_target)),
+        values, key = self.values(tensordict), self.tensor_keys.value_target
+        loss = value_regression(values, shaped(tensordict[key], values.shape, key), self._distance, self.reduction)
+        return {"loss_critic": loss if self.critic_coeff == 1 else self.critic_coeff * loss,
                 "v": values.detach().mean()}
 
     # The policy.
     @torch.no_grad()
     def record_old_policy(self, tensordict):
         """Writes into the collected `tensordict` what `actor_loss` will need of the collecting
-        policy pi_old: log pi_old(a|s). Returns pi_old(. | s)."""
+        policy pi_old: log pi_old(a|s), one per sample. Returns pi_old(. | s)."""
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
-        tensordict.set(keys.sample_log_prob, log_prob(policy, tensordict.get(keys.action)))
+        tensordict.set(keys.sample_log_prob, log_prob(policy, tensordict[keys.action]))
         return policy
 
     def log_probs(self, tensordict):
-        """(pi(. | s), log pi(a|s), log pi_old(a|s))."""
+        """(pi(. | s), log pi(a|s), log pi_old(a|s)), the log-probs one per sample."""
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
-        return policy, log_prob(policy, tensordict.get(keys.action)), tensordict.get(keys.sample_log_prob)
+        new = log_prob(policy, tensordict[keys.action])
+        return policy, new, shaped(tensordict[keys.sample_log_prob], new.shape, keys.sample_log_prob, summed=True)
 
-    def advantages(self, tensordict):
-        return tensordict.get(self.tensor_keys.advantage).squeeze(-1)
+    def advantages(self, tensordict, shape):
+        """A, one per sample (`shape`), standardized with `normalize_advantage`."""
+        key = self.tensor_keys.advantage
+        advantage = shaped(tensordict[key], shape, key)
+        return standardized(advantage) if self.normalize_advantage else advantage
 
     def with_entropy_bonus(self, objective, policy):
         """objective - entropy_coeff * mean entropy of pi (no term at Tonic's 0)."""
-        return objective if self.entropy_coeff == 0 else objective - self.entropy_coeff * entropy(policy).mean()
+        return objective if self.entropy_coeff == 0 else objective - self.entropy_coeff * self._reduce(entropy(policy))
 
     def with_metrics(self, objective, policy, log_prob, old_log_prob, **metrics):
         """The actor loss's dict: loss_objective (with the entropy bonus), the approximate KL, the

@@ -2,8 +2,12 @@
 action penalization, https://arxiv.org/abs/2005.07513) as a TorchRL `LossModule`, following
 Tonic's MaximumAPosterioriPolicyOptimization and ExpectedSARSA updaters (Tonic §1.5).
 
-Shapes: B states, N sampled actions per state, A action dims. The actor maps observations
-to (loc, scale) of a diagonal Gaussian; the critic maps (observation, action) to [..., 1].
+Shapes: B states (any batch shape: every mean is over all its dims), N sampled actions per
+state, A action dims. The actor maps observations to (loc, scale) of a diagonal Gaussian; the
+critic maps (observation, action) to [..., 1]. A, the size of the per-dim duals, is
+`action_size`, or the last dim of `action_spec` or of the actor's spec (a Composite: its
+action entry), or else the first batch's Gaussian's (the duals are sized then; an optimizer
+given `dual_parameters()` before keeps them).
 The critic reads (observation, action); the target copies and the Polyak update are
 `OffPolicyLoss`'s (one critic).
 
@@ -35,6 +39,7 @@ import math
 import torch
 from torch import nn
 from torch.nn import functional
+from torchrl.data import Composite
 
 from tonic_trl.losses.common import OffPolicyLoss, distribution, gaussian
 from tonic_trl.losses.deterministic import DDPGLoss, _means
@@ -64,8 +69,8 @@ def weights_and_temperature_loss(values, epsilon, temperature):
 
 
 def kl_and_dual_losses(kl, alpha, epsilon):
-    """sum(sg(alpha) KL) and sum(alpha (epsilon - sg(KL))) of a batch-averaged KL."""
-    kl = kl.mean(0)
+    """sum(sg(alpha) KL) and sum(alpha (epsilon - sg(KL))) of a KL [..., A] averaged over the batch."""
+    kl = kl.flatten(0, -2).mean(0)
     return (alpha.detach() * kl).sum(), (alpha * (epsilon - kl.detach())).sum()
 
 
@@ -80,21 +85,42 @@ class MPOLoss(OffPolicyLoss):
     def __init__(self, actor_network, qvalue_network, action_size=None, num_samples=20, epsilon=0.1,
                  epsilon_penalty=1e-3, epsilon_mean=1e-3, epsilon_std=1e-6, initial_log_temperature=1.0,
                  initial_log_alpha_mean=1.0, initial_log_alpha_std=10.0, min_log_dual=-18.0,
-                 per_dim_constraining=True, action_penalization=True, target_coeff=0.005, gamma=0.99):
+                 per_dim_constraining=True, action_penalization=True, target_coeff=0.005, gamma=0.99,
+                 action_spec=None):
         super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma)
-        if action_size is None:  # the actor's spec, or its last Linear layer (a Gaussian head's scale layer)
-            spec = getattr(actor_network, "spec", None)
-            linears = [layer for layer in self.actor_network.modules() if isinstance(layer, nn.Linear)]
-            action_size = spec.shape[-1] if spec is not None and spec.shape else linears[-1].out_features
+        spec = self._action_spec(action_spec)
+        if action_size is None and spec is not None and spec.shape:
+            action_size = spec.shape[-1]
         self.num_samples, self.epsilon, self.epsilon_penalty = num_samples, epsilon, epsilon_penalty
         self.epsilon_mean, self.epsilon_std, self.min_log_dual = epsilon_mean, epsilon_std, min_log_dual
         self.per_dim_constraining, self.action_penalization = per_dim_constraining, action_penalization
-        shape = (action_size,) if per_dim_constraining else (1,)
+        self.dual_size = action_size if per_dim_constraining else 1  # None: the first batch's A
+        self.initial_log_alphas = (float(initial_log_alpha_mean), float(initial_log_alpha_std))
+        shape = (0 if self.dual_size is None else self.dual_size,)
         self.log_temperature = nn.Parameter(torch.tensor(float(initial_log_temperature)))
         self.log_alpha_mean = nn.Parameter(torch.full(shape, float(initial_log_alpha_mean)))
         self.log_alpha_std = nn.Parameter(torch.full(shape, float(initial_log_alpha_std)))
         self.log_penalty_temperature = nn.Parameter(torch.tensor(float(initial_log_temperature))) \
             if action_penalization else None
+        self.register_load_state_dict_pre_hook(_size_duals_for_state)
+
+    def _action_spec(self, action_spec):
+        """`action_spec`, else the actor's spec; of a Composite, its action entry (None if none)."""
+        spec = getattr(self.actor_network, "spec", None) if action_spec is None else action_spec
+        if isinstance(spec, Composite):
+            key = self.tensor_keys.action
+            spec = spec[key] if key in spec.keys(True) else None
+        return spec
+
+    def size_duals(self, action_size):
+        """Sizes the per-dim duals (alpha_mean, alpha_std) for `action_size` action dims, once:
+        any other size than theirs is refused."""
+        if self.dual_size is not None:
+            raise ValueError(f"MPOLoss: the policy has {action_size} action dims, its duals {self.dual_size} "
+                             f"(from action_size, action_spec or the actor's spec)")
+        for dual, initial in zip((self.log_alpha_mean, self.log_alpha_std), self.initial_log_alphas):
+            dual.data = torch.full((action_size,), initial, dtype=dual.dtype, device=dual.device)
+        self.dual_size = action_size
 
     def dual_parameters(self):
         return [dual for dual in (self.log_temperature, self.log_alpha_mean, self.log_alpha_std,
@@ -136,8 +162,10 @@ class MPOLoss(OffPolicyLoss):
 
     def actor_loss(self, tensordict):
         with torch.no_grad():
-            torch._foreach_clamp_min_(self.dual_parameters(), self.min_log_dual)
             target_loc, target_scale = self.policy(tensordict, target=True)
+            if self.per_dim_constraining and target_loc.shape[-1] != self.dual_size:
+                self.size_duals(target_loc.shape[-1])
+            torch._foreach_clamp_min_(self.dual_parameters(), self.min_log_dual)
             actions = self.sample(target_loc, target_scale)
             values = self.target_q(tensordict, actions)
         loc, scale = self.policy(tensordict)
@@ -175,3 +203,10 @@ class MPOLoss(OffPolicyLoss):
                      temperature=temperature, alpha_mean=alpha_mean, alpha_std=alpha_std)
         metrics.update({key: value.detach() for key, value in terms.items()})
         return loss, metrics
+
+
+def _size_duals_for_state(loss, state_dict, prefix, *args):
+    """Before a state is loaded into an MPOLoss whose duals are not sized yet: sizes them as the state's."""
+    state = state_dict.get(prefix + "log_alpha_mean")
+    if loss.per_dim_constraining and loss.dual_size is None and state is not None:
+        loss.size_duals(state.shape[-1])

@@ -4,6 +4,23 @@ Tonic's VRegression critic, as TorchRL `LossModule`s (`OnPolicyLoss` says what t
 TorchRL's A2CLoss/ClipPPOLoss would need entropy_coeff=0 and loss_critic_type="l2" to match,
 and still cost more per call (distribution objects, key plumbing); these are the few lines
 of Tonic's maths.
+
+<!-- on-policy and MPO rows of the table of deliberate differences from TorchRL's losses -->
+| tonic_trl | TorchRL | Why |
+|---|---|---|
+| A2C/PPO/TRPO `entropy_coeff=0` (`None` means 0) | A2CLoss/ClipPPOLoss `entropy_coeff=None`: 0.01 | Tonic's updaters have no entropy term |
+| `loss_critic_type="l2"`: mean((V(s) - G)^2) | `"smooth_l1"` | Tonic's VRegression |
+| entropy (bonus and metric): the mean over action dims of the per-dim entropy of the Gaussian under the policy (TanhNormal: the pre-tanh Gaussian's) | the distribution's entropy, summed over dims (Monte Carlo for TanhNormal) | Tonic's torch code |
+| log pi(a|s) of torch's `Normal` summed over the action dims, the collected [..., A] log-prob too | `dist.log_prob(action)` as it comes | one log-prob per sample, as Tonic's |
+| `forward` computes a missing advantage only after `make_value_estimator(...)`; otherwise the missing key is a KeyError | a default GAE(0.99, 0.95) computes it | the agents compute Tonic's lambda-returns (lambda 0.97, standardized advantages) in `replays.Segment` |
+| `reduction` "mean" or "sum"; "none" refused | also "none" | the agents step scalar losses |
+| `critic_coeff` scales loss_critic only | also 0 / None to drop the critic | the agents step the critic with its own optimizer |
+| `clip_epsilon` a float | also a (low, high) tuple | Tonic's symmetric clip |
+| PPO reports "stop": approximate KL > `kl_threshold` (0.015) | no early stop | Tonic's ClippedRatio stops its actor iterations there |
+| TRPO (`TRPOLoss`, `ConjugateGradient`) | no TRPO loss | Tonic's TrustRegionPolicyGradient |
+| MPO (`MPOLoss`): duals per action dim, sized by `action_size`, `action_spec`, the actor's spec or the first batch's Gaussian | no MPO loss | Tonic's MaximumAPosterioriPolicyOptimization |
+| MPO's critic: Tonic's ExpectedSARSA, l2, the target mean over 20 sampled actions | - | Tonic's |
+<!-- end of the on-policy and MPO rows -->
 """
 
 import torch
@@ -11,14 +28,16 @@ import torch
 from tonic_trl.losses.common import OnPolicyLoss
 
 
-def policy_gradient_objective(log_prob, advantage):
-    """-mean(A log pi(a|s)): minus the score-function estimate of the return's gradient."""
-    return -(advantage * log_prob).mean()
+def policy_gradient_objective(log_prob, advantage, reduce=torch.mean):
+    """-mean(A log pi(a|s)) (or, `reduce`, minus the sum): minus the score-function estimate of
+    the return's gradient."""
+    return -reduce(advantage * log_prob)
 
 
-def clipped_ratio_objective(ratio, advantage, ratio_clip):
-    """-mean(min(r A, clip(r, 1 - ratio_clip, 1 + ratio_clip) A)): PPO's pessimistic surrogate."""
-    return -torch.min(advantage * ratio, advantage * ratio.clamp(1 - ratio_clip, 1 + ratio_clip)).mean()
+def clipped_ratio_objective(ratio, advantage, ratio_clip, reduce=torch.mean):
+    """-mean(min(r A, clip(r, 1 - ratio_clip, 1 + ratio_clip) A)) (or, `reduce`, minus the sum):
+    PPO's pessimistic surrogate."""
+    return -reduce(torch.min(advantage * ratio, advantage * ratio.clamp(1 - ratio_clip, 1 + ratio_clip)))
 
 
 def clip_fraction(ratio, ratio_clip):
@@ -31,7 +50,7 @@ class StochasticPolicyGradientLoss(OnPolicyLoss):
 
     def actor_loss(self, tensordict):
         policy, log_prob, old_log_prob = self.log_probs(tensordict)
-        objective = policy_gradient_objective(log_prob, self.advantages(tensordict))
+        objective = policy_gradient_objective(log_prob, self.advantages(tensordict, log_prob.shape), self._reduce)
         return self.with_metrics(objective, policy, log_prob, old_log_prob)
 
 
@@ -39,16 +58,29 @@ class ClippedRatioLoss(OnPolicyLoss):
     """PPO: actor loss_objective = -mean(min(r A, clip(r, 1 - ratio_clip, 1 + ratio_clip) A)) with
     r = pi(a|s) / pi_old(a|s). Also reports the clip fraction and "stop": whether the approximate
     KL (of this evaluation, before the step) is above `kl_threshold`, after which Tonic's PPO
-    stops training the actor for the segment."""
+    stops training the actor for the segment. `clip_epsilon` is TorchRL's name of `ratio_clip`;
+    the other keywords are `OnPolicyLoss`'s."""
 
-    def __init__(self, actor_network, critic_network, ratio_clip=0.2, kl_threshold=0.015, entropy_coeff=0.0):
-        super().__init__(actor_network, critic_network, entropy_coeff)
+    def __init__(self, actor_network, critic_network, ratio_clip=0.2, kl_threshold=0.015, entropy_coeff=0.0, *,
+                 clip_epsilon=None, **options):
+        super().__init__(actor_network, critic_network, entropy_coeff, **options)
+        if clip_epsilon is not None:
+            if not isinstance(clip_epsilon, (int, float)):
+                raise ValueError(f"clip_epsilon must be a number (a symmetric clip), not {clip_epsilon!r}")
+            if ratio_clip != 0.2 and ratio_clip != clip_epsilon:
+                raise ValueError(f"ratio_clip={ratio_clip} and clip_epsilon={clip_epsilon} are the same setting: give one")
+            ratio_clip = clip_epsilon
         self.ratio_clip, self.kl_threshold = ratio_clip, kl_threshold
+
+    @property
+    def clip_epsilon(self):
+        return self.ratio_clip
 
     def actor_loss(self, tensordict):
         policy, log_prob, old_log_prob = self.log_probs(tensordict)
         ratio = torch.exp(log_prob - old_log_prob)
-        objective = clipped_ratio_objective(ratio, self.advantages(tensordict), self.ratio_clip)
+        objective = clipped_ratio_objective(ratio, self.advantages(tensordict, log_prob.shape), self.ratio_clip,
+                                            self._reduce)
         output = self.with_metrics(objective, policy, log_prob, old_log_prob,
                                    clip_fraction=clip_fraction(ratio, self.ratio_clip))
         output["stop"] = (output["kl"] > self.kl_threshold).float()

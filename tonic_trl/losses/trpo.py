@@ -19,13 +19,14 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
 from tonic_trl import devices
-from tonic_trl.losses.common import OnPolicyLoss, categorical, distribution, gaussian, policy_parameters
+from tonic_trl.losses.common import (OnPolicyLoss, categorical, categorical_class, distribution, gaussian,
+                                     policy_parameters)
 
 
-def importance_weighted_objective(ratio, advantage):
-    """-mean(r A), r = pi(a|s) / pi_old(a|s): the surrogate whose gradient at pi = pi_old is
-    the policy gradient's."""
-    return -(ratio * advantage).mean()
+def importance_weighted_objective(ratio, advantage, reduce=torch.mean):
+    """-mean(r A) (or, `reduce`, minus the sum), r = pi(a|s) / pi_old(a|s): the surrogate whose
+    gradient at pi = pi_old is the policy gradient's."""
+    return -reduce(ratio * advantage)
 
 
 def categorical_kl(policy, old):
@@ -42,7 +43,9 @@ class TRPOLoss(OnPolicyLoss):
     KL(pi || pi_old) of the Gaussians under the policies (for a tanh-squashed one, the same as
     of the squashed ones), pi_old rebuilt from the "loc" and "scale" stored with the segment;
     of a categorical actor's categoricals, from the stored "logits". `record_old_policy` stores
-    them. The critic is Tonic's VRegression (`OnPolicyLoss`)."""
+    them (a stock ProbabilisticActor's module writes them too, as its distribution's inputs);
+    `forward` reports that KL as "kl". The critic is Tonic's VRegression and the other keywords
+    are `OnPolicyLoss`'s."""
 
     @dataclass
     class _AcceptedKeys(OnPolicyLoss._AcceptedKeys):
@@ -52,8 +55,8 @@ class TRPOLoss(OnPolicyLoss):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, critic_network, entropy_coeff=0.0, kl_reduction="mean"):
-        super().__init__(actor_network, critic_network, entropy_coeff)
+    def __init__(self, actor_network, critic_network, entropy_coeff=0.0, kl_reduction="mean", **options):
+        super().__init__(actor_network, critic_network, entropy_coeff, **options)
         if kl_reduction not in ("mean", "sum"):
             raise ValueError(f"kl_reduction must be 'mean' or 'sum', not {kl_reduction!r}")
         self.kl_reduction = kl_reduction
@@ -65,14 +68,19 @@ class TRPOLoss(OnPolicyLoss):
 
     def _categorical(self):
         """Whether the actor's distribution is categorical (read from its class, no forward)."""
-        classes = [getattr(module, "distribution_class", None) for module in self.actor_network.modules()]
-        return any(isinstance(cls, type) and issubclass(cls, torch.distributions.Categorical) for cls in classes)
+        return any(categorical_class(getattr(module, "distribution_class", None))
+                   for module in self.actor_network.modules())
+
+    def forward(self, tensordict):
+        output = super().forward(tensordict)
+        output["kl"] = self.kl(tensordict).detach()
+        return output
 
     def actor_loss(self, tensordict):
         policy, log_prob, old_log_prob = self.log_probs(tensordict)
         ratio = torch.exp(log_prob - old_log_prob)
         return {"loss_objective": self.with_entropy_bonus(
-            importance_weighted_objective(ratio, self.advantages(tensordict)), policy)}
+            importance_weighted_objective(ratio, self.advantages(tensordict, log_prob.shape), self._reduce), policy)}
 
     @torch.no_grad()
     def record_old_policy(self, tensordict):
@@ -86,11 +94,10 @@ class TRPOLoss(OnPolicyLoss):
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
         if categorical(policy):
-            old = torch.distributions.Categorical(logits=tensordict.get(keys.logits), validate_args=False)
+            old = torch.distributions.Categorical(logits=tensordict[keys.logits], validate_args=False)
             return categorical_kl(policy, old).mean()
         new = gaussian(policy)
-        old = torch.distributions.Normal(tensordict.get(keys.loc), tensordict.get(keys.scale),
-                                         validate_args=False)
+        old = torch.distributions.Normal(tensordict[keys.loc], tensordict[keys.scale], validate_args=False)
         kl = torch.distributions.kl_divergence(new, old)
         return kl.mean() if self.kl_reduction == "mean" else kl.sum(-1).mean()
 
