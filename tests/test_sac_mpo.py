@@ -192,7 +192,8 @@ def test_sac_agent_defaults_and_policies():
 
 def mpo_problem(**kwargs):
     policy, value = actor(0), critic(1)
-    loss = losses.MPOLoss(models.GaussianActor(policy), [value_operator(value)], num_samples=SAMPLES, **kwargs)
+    loss = losses.MPOLoss(models.GaussianActor(policy), [value_operator(value)], action_size=ACTION,
+                          num_samples=SAMPLES, **kwargs)  # sized duals, set by the tests before a batch
     target_policy = copy.deepcopy(policy)  # what the loss's target copies hold
     with torch.no_grad():  # the online actor moves away from its target
         for parameter in policy.parameters():

@@ -139,8 +139,8 @@ def shaped(value, shape, key, summed=False):
             return value.sum(-1)
     elif len(shape) == value.dim() + 1 and shape[-1] == 1 and shape[:-1] == value.shape:
         return value.unsqueeze(-1)
-    raise ValueError(f"the batch's {key!r} has shape {tuple(value.shape)}: expected {tuple(shape)}, one per sample"
-                     f"{' (or one per action dim, [..., A])' if summed else ''}")
+    raise ValueError(f"the batch's {key!r} has shape {tuple(value.shape)}: expected {tuple(shape)}"
+                     f"{' (one per sample) or that with a last dim of one per action dim' if summed else ''}")
 
 
 def entropy(distribution):
@@ -406,6 +406,7 @@ class OnPolicyLoss(ActorCriticLoss):
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.GAE
     SUPPORTED_VALUE_ESTIMATORS = A2CLoss.SUPPORTED_VALUE_ESTIMATORS
+    functional = False  # the networks are called as they are, without functional copies of their parameters
 
     def __init__(self, actor_network, critic_network, entropy_coeff=0.0, *, entropy_bonus=True, critic_coeff=None,
                  loss_critic_type="l2", normalize_advantage=False, reduction=None):
