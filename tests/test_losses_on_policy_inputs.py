@@ -418,10 +418,10 @@ def rollout(model, workers=2, steps=10, seed=6):
     td = collected(model, (workers, steps), seed).exclude("advantage", "value_target")
     generator = torch.Generator().manual_seed(seed)
     done = torch.rand(workers, steps, 1, generator=generator) < 0.2
+    terminated = done & (torch.rand(workers, steps, 1, generator=generator) < 0.5)
     td["next"] = TensorDict({"observation": torch.randn(workers, steps, OBS, generator=generator),
                              "reward": torch.randn(workers, steps, 1, generator=generator),
-                             "done": done, "terminated": done & (torch.rand(workers, steps, 1, generator=generator) < 0.5)},
-                            batch_size=[workers, steps])
+                             "done": done, "terminated": terminated}, batch_size=[workers, steps])
     return td
 
 
@@ -500,7 +500,8 @@ def test_entropy_keywords():
     torch.testing.assert_close(bonus, plain - 0.5 * torch.distributions.Normal(loc, scale).entropy().mean())
     summed = losses.StochasticPolicyGradientLoss(model.actor, model.critic, reduction="sum")(td)
     torch.testing.assert_close(summed["loss_objective"], plain * B)
-    torch.testing.assert_close(summed["loss_critic"], (model.value(td["observation"]) - td["value_target"]).square().sum())
+    squares = (model.value(td["observation"]) - td["value_target"]).square()
+    torch.testing.assert_close(summed["loss_critic"], squares.sum())
 
 
 def test_existing_and_aliased_keywords():

@@ -335,13 +335,13 @@ def _fresh_copies(network, number):
     return copies
 
 
-_DISTANCES = {"l2": functional.mse_loss, "l1": functional.l1_loss, "smooth_l1": functional.smooth_l1_loss}
-_REDUCTIONS = {"mean": torch.mean, "sum": torch.sum}
+_VALUE_REGRESSIONS = {"l2": functional.mse_loss, "l1": functional.l1_loss, "smooth_l1": functional.smooth_l1_loss}
+_BATCH_REDUCTIONS = {"mean": torch.mean, "sum": torch.sum}
 
 
 def value_regression(values, returns, distance=functional.mse_loss, reduction="mean"):
-    """Tonic's VRegression, mean((V(s) - G)^2); TorchRL's other distances (`_DISTANCES`) and
-    the sum over the batch on request."""
+    """Tonic's VRegression, mean((V(s) - G)^2); TorchRL's other distances (`_VALUE_REGRESSIONS`)
+    and the sum over the batch on request."""
     return distance(values, returns, reduction=reduction)
 
 
@@ -415,15 +415,16 @@ class OnPolicyLoss(ActorCriticLoss):
         self.entropy_bonus = bool(entropy_bonus)
         self.entropy_coeff = float(entropy_coeff or 0.0) if entropy_bonus else 0.0
         self.critic_coeff = 1.0 if critic_coeff is None else float(critic_coeff)
-        if loss_critic_type not in _DISTANCES:
-            raise ValueError(f"loss_critic_type must be one of {sorted(_DISTANCES)}, not {loss_critic_type!r}")
-        self.loss_critic_type, self._distance = loss_critic_type, _DISTANCES[loss_critic_type]
+        if loss_critic_type not in _VALUE_REGRESSIONS:
+            raise ValueError(f"loss_critic_type must be one of {sorted(_VALUE_REGRESSIONS)}, not {loss_critic_type!r}")
+        self.loss_critic_type, self._distance = loss_critic_type, _VALUE_REGRESSIONS[loss_critic_type]
         self.normalize_advantage = bool(normalize_advantage)
         self.reduction = "mean" if reduction is None else reduction
-        if self.reduction not in _REDUCTIONS:
+        if self.reduction not in _BATCH_REDUCTIONS:
             raise ValueError(f"reduction must be 'mean' or 'sum', not {reduction!r} (the agents step scalar losses)")
-        self._reduce = _REDUCTIONS[self.reduction]
-        sample_keys, log_prob_keys = (getattr(actor_network, name, ()) for name in ("dist_sample_keys", "log_prob_keys"))
+        self._reduce = _BATCH_REDUCTIONS[self.reduction]
+        sample_keys = getattr(actor_network, "dist_sample_keys", ())
+        log_prob_keys = getattr(actor_network, "log_prob_keys", ())
         if len(sample_keys) == 1 and len(log_prob_keys) == 1:  # as TorchRL's losses read a ProbabilisticActor's
             self.set_keys(action=sample_keys[0], sample_log_prob=log_prob_keys[0])
 
