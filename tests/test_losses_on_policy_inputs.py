@@ -402,6 +402,44 @@ def test_mpo_set_keys_accepts_every_key_of_torchrls_ddpg_loss():
     loss.set_keys(**{key: f"my_{key}" for key in DDPGLoss._AcceptedKeys.__dataclass_fields__})
 
 
+def test_mpo_in_keys_select_what_forward_reads():
+    """A batch whose discount is gamma (1 - terminated), as a TorchRL replay's: loss(td.select(*in_keys)) is loss(td)."""
+    loss = mpo_loss("IndependentNormal")
+    td = replayed()
+    td["unread"] = torch.zeros(B, 3)
+    torch.manual_seed(7)
+    expected = loss(td)
+    torch.manual_seed(7)
+    assert_same_outputs(loss(td.select(*loss.in_keys)), expected, atol=0)
+
+
+PENDING = pytest.mark.xfail(strict=True, reason="MPOLoss reads its batch through OffPolicyLoss (missing keys, "
+                                                "make_value_estimator), fixed on branch `losses` (issue 28); remove "
+                                                "this mark once it is merged")
+
+
+@PENDING
+def test_mpo_missing_keys_are_named():
+    loss = mpo_loss("IndependentNormal")
+    td = replayed().exclude(("next", "discount"))
+    for key in loss.in_keys:
+        with pytest.raises(KeyError, match=key if isinstance(key, str) else key[-1]):
+            loss(td.select(*loss.in_keys).exclude(key))
+
+
+@PENDING
+def test_mpo_make_value_estimator_td0_sets_its_gamma():
+    td = replayed().exclude(("next", "discount"))
+    loss, expected = mpo_loss("IndependentNormal"), mpo_loss("IndependentNormal", gamma=0.9)
+    assert loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9) is loss
+    torch.manual_seed(8)
+    output = loss.critic_loss(td)
+    torch.manual_seed(8)
+    assert_same_outputs(output, expected.critic_loss(td))
+    with pytest.raises(NotImplementedError):
+        loss.make_value_estimator(ValueEstimators.GAE)
+
+
 def test_the_action_and_log_prob_keys_are_read_from_the_actor_as_torchrl_does():
     model = stock_model("IndependentNormal", 2)
     actor = ProbabilisticActor(model.actor.module[0], ["loc", "scale"], out_keys=["act"],
