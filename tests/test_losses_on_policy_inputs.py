@@ -299,9 +299,6 @@ def test_mpo_actor_loss_gives_the_flattened_batchs_values_and_gradients(model_na
     assert_same_gradients(gradients, flat_gradients)
 
 
-@pytest.mark.xfail(strict=True, reason="OffPolicyLoss.reduce and deterministic._means average over the last batch "
-                                       "dim only: their batch-shape fix is on branch `losses` (issue 28); remove "
-                                       "this mark once it is merged")
 @pytest.mark.parametrize("shape", ["[T, B]", "[B, T]"])
 def test_mpo_critic_loss_gives_the_flattened_batchs_values_and_gradients(shape):
     loss = mpo_loss("IndependentNormal")
@@ -393,8 +390,6 @@ def test_set_keys_accepts_every_key_of_torchrls_loss(name, torchrl_loss):
     assert all(getattr(loss.tensor_keys, key) == f"my_{key}" for key in accepted)
 
 
-@pytest.mark.xfail(strict=True, reason="MPOLoss's keys are DDPGLoss._AcceptedKeys, whose `done` is added on branch "
-                                       "`losses` (issue 28); remove this mark once it is merged")
 def test_mpo_set_keys_accepts_every_key_of_torchrls_ddpg_loss():
     from torchrl.objectives import DDPGLoss
 
@@ -413,12 +408,6 @@ def test_mpo_in_keys_select_what_forward_reads():
     assert_same_outputs(loss(td.select(*loss.in_keys)), expected, atol=0)
 
 
-PENDING = pytest.mark.xfail(strict=True, reason="MPOLoss reads its batch through OffPolicyLoss (missing keys, "
-                                                "make_value_estimator), fixed on branch `losses` (issue 28); remove "
-                                                "this mark once it is merged")
-
-
-@PENDING
 def test_mpo_missing_keys_are_named():
     loss = mpo_loss("IndependentNormal")
     td = replayed().exclude(("next", "discount"))
@@ -427,7 +416,6 @@ def test_mpo_missing_keys_are_named():
             loss(td.select(*loss.in_keys).exclude(key))
 
 
-@PENDING
 def test_mpo_make_value_estimator_td0_sets_its_gamma():
     td = replayed().exclude(("next", "discount"))
     loss, expected = mpo_loss("IndependentNormal"), mpo_loss("IndependentNormal", gamma=0.9)
