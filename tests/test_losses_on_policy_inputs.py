@@ -553,3 +553,27 @@ def test_unsupported_keywords_are_refused_in_one_line(options, message):
     with pytest.raises(ValueError, match=message) as error:
         losses.ClippedRatioLoss(model.actor, model.critic, **options)
     assert "\n" not in str(error.value)
+
+
+def test_mpo_action_penalty_uses_the_specs_bounds():
+    """The penalty's costs -||a - clip(a, low, high)||: actions inside [-1, 1] cost nothing under
+    both boxes (same losses); actions in [-1.8, 1.8] are penalized by the default box only."""
+    from torchrl.data import Bounded
+
+    default = mpo_loss("IndependentNormal")
+    bounded = mpo_loss("IndependentNormal", action_spec=Bounded(-2.0, 2.0, shape=(2,)))
+    assert torch.equal(bounded.action_low, torch.full((2,), -2.0))
+    assert torch.equal(bounded.action_high, torch.full((2,), 2.0))
+    assert (default.action_low, default.action_high) == (-1.0, 1.0)
+    generator = torch.Generator().manual_seed(5)
+    values = torch.randn(6, B, generator=generator)
+    loc, scale = torch.zeros(B, 2), torch.ones(B, 2)
+
+    def losses_for(loss, actions):
+        total, metrics = loss.policy_and_dual_losses(actions, values, loc, scale, loc, scale)
+        return total.detach()
+
+    inside = torch.rand(6, B, 2, generator=generator) * 2 - 1
+    outside = inside * 1.8  # in [-1.8, 1.8]: penalized by [-1, 1] only
+    assert torch.equal(losses_for(default, inside), losses_for(bounded, inside))
+    assert not torch.allclose(losses_for(default, outside), losses_for(bounded, outside))

@@ -223,6 +223,17 @@ def action_bounds(action_spec=None, bounds=None, actor=None, action_key="action"
     return None
 
 
+def register_action_bounds(loss, bounds):
+    """`loss.action_low` / `loss.action_high`: `bounds` (from `action_bounds`), else Tonic's [-1, 1].
+    Tensors become buffers, so they move with the loss; they are not saved (they come from the spec)."""
+    low, high = (-1.0, 1.0) if bounds is None else bounds
+    for name, value in (("action_low", low), ("action_high", high)):
+        if isinstance(value, torch.Tensor):
+            loss.register_buffer(name, value.detach().clone().to(torch.float32), persistent=False)
+        else:
+            setattr(loss, name, float(value))
+
+
 def action_size(action_spec=None, actor=None, action_key="action"):
     """The number of action entries per sample from the action's spec (see `action_spec_leaf`), or None."""
     spec, container_dims = action_spec_leaf(action_spec, actor, action_key)

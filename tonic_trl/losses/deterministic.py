@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import OffPolicyLoss, action_bounds, distance, reduce_batch
+from tonic_trl.losses.common import OffPolicyLoss, action_bounds, distance, reduce_batch, register_action_bounds
 
 
 class DDPGLoss(OffPolicyLoss):
@@ -98,13 +98,7 @@ class TD3Loss(DDPGLoss):
         self.target_action_noise = _alias(target_action_noise, 0.2, policy_noise, "target_action_noise", "policy_noise")
         self.target_action_noise_clip = _alias(target_action_noise_clip, 0.5, noise_clip, "target_action_noise_clip",
                                                "noise_clip")
-        found = action_bounds(action_spec, bounds, actor_network, self.tensor_keys.action)
-        low, high = (-1.0, 1.0) if found is None else found
-        for name, value in (("action_low", low), ("action_high", high)):
-            if isinstance(value, torch.Tensor):  # moves with the loss, not saved (it comes from the spec)
-                self.register_buffer(name, value.detach().clone().to(torch.float32), persistent=False)
-            else:
-                setattr(self, name, float(value))
+        register_action_bounds(self, action_bounds(action_spec, bounds, actor_network, self.tensor_keys.action))
 
     def next_action(self, next_state):
         actions = super().next_action(next_state)

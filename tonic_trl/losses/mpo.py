@@ -20,7 +20,7 @@ Actor and duals, from one backward pass on the sum of the terms, for the states 
  3. E-step: w = softmax_N(q / eta), with the temperature loss
     eta (epsilon + mean_B logsumexp_N(q / eta) - log N) (the gradient reaches eta through
     both places, never q or w);
- 4. action penalization: the same with costs c_n = -||a_n - clip(a_n, -1, 1)||, its own
+ 4. action penalization: the same with costs c_n = -||a_n - clip(a_n, low, high)|| (the spec's bounds, else [-1, 1]), its own
     temperature and epsilon_penalty; its weights are added to w, its loss to the temperature loss;
  5. M-step with decoupled mean and std: the "fixed std" policy N(mu, sigma') and the
     "fixed mean" policy N(mu', sigma) each get the loss -mean_B sum_N w log p(a_n);
@@ -39,9 +39,10 @@ import math
 import torch
 from torch import nn
 from torch.nn import functional
-from torchrl.data import Composite
+from torchrl.data import Bounded
 
-from tonic_trl.losses.common import OffPolicyLoss, distribution, gaussian
+from tonic_trl.losses.common import (OffPolicyLoss, action_bounds, action_spec_leaf, distribution, gaussian,
+                                    register_action_bounds)
 from tonic_trl.losses.deterministic import DDPGLoss, _means
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -88,9 +89,10 @@ class MPOLoss(OffPolicyLoss):
                  per_dim_constraining=True, action_penalization=True, target_coeff=0.005, gamma=0.99,
                  action_spec=None):
         super().__init__(actor_network, qvalue_network, 1, target_coeff, gamma)
-        spec = self._action_spec(action_spec)
+        spec, _ = action_spec_leaf(action_spec, self.actor_network, self.tensor_keys.action)
         if action_size is None and spec is not None and spec.shape:
             action_size = spec.shape[-1]
+        register_action_bounds(self, action_bounds(spec) if isinstance(spec, Bounded) else None)  # the penalty's box
         self.num_samples, self.epsilon, self.epsilon_penalty = num_samples, epsilon, epsilon_penalty
         self.epsilon_mean, self.epsilon_std, self.min_log_dual = epsilon_mean, epsilon_std, min_log_dual
         self.per_dim_constraining, self.action_penalization = per_dim_constraining, action_penalization
@@ -103,14 +105,6 @@ class MPOLoss(OffPolicyLoss):
         self.log_penalty_temperature = nn.Parameter(torch.tensor(float(initial_log_temperature))) \
             if action_penalization else None
         self.register_load_state_dict_pre_hook(_size_duals_for_state)
-
-    def _action_spec(self, action_spec):
-        """`action_spec`, else the actor's spec; of a Composite, its action entry (None if none)."""
-        spec = getattr(self.actor_network, "spec", None) if action_spec is None else action_spec
-        if isinstance(spec, Composite):
-            key = self.tensor_keys.action
-            spec = spec[key] if key in spec.keys(True) else None
-        return spec
 
     def size_duals(self, action_size):
         """Sizes the per-dim duals (alpha_mean, alpha_std) for `action_size` action dims, once:
@@ -180,7 +174,7 @@ class MPOLoss(OffPolicyLoss):
         metrics = {}
         if self.action_penalization:
             penalty_temperature = self.dual(self.log_penalty_temperature)
-            costs = -torch.linalg.vector_norm(actions - actions.clamp(-1, 1), dim=-1)
+            costs = -torch.linalg.vector_norm(actions - actions.clamp(self.action_low, self.action_high), dim=-1)
             penalty_weights, penalty_loss = weights_and_temperature_loss(costs, self.epsilon_penalty,
                                                                          penalty_temperature)
             weights, temperature_loss = weights + penalty_weights, temperature_loss + penalty_loss
