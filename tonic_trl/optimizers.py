@@ -2,7 +2,7 @@
 
 `Adam` is the one trick here that relies on private torch APIs (`torch._fused_adam_`): it
 stays because it measured 7.5% less CPU time per TD3 batch update than
-`torch.optim.Adam(fused=True)` (benchmark/results/interop.md); tests/test_off_policy.py checks
+`torch.optim.Adam(fused=True)` (benchmark/results/speed_offpolicy.md); tests/test_off_policy.py checks
 that both give identical parameters."""
 
 import torch

@@ -10,7 +10,7 @@ length is counted by `Workers`, so reaching it is a truncation. A physics error
 With `visualize_reward` (the suite's option: the colours show the reward), the colours are
 set when a frame is rendered, from the reward of the state shown, not after every step:
 the suite's after-step colouring computes the task's reward a second time per step, which
-costs a third of a walker step (benchmark/results/parity.md).
+costs a third of a walker step (benchmark/results/speed_walker.md).
 """
 
 import os

@@ -14,7 +14,7 @@ each sample's critic error is weighted by it; the per-sample TD error |Q - y| (t
 over critics) is written to the batch's "td_error".
 
 TorchRL's DDPGLoss/TD3Loss were not used: they need `delay_actor=True` and
-`loss_function="l2"` to match Tonic, and cost more per update (benchmark/results/interop.md).
+`loss_function="l2"` to match Tonic, and cost more per update (benchmark/results/speed_offpolicy.md).
 """
 
 from dataclasses import dataclass

@@ -2,28 +2,8 @@
 Tonic's VRegression critic, as TorchRL `LossModule`s (`OnPolicyLoss` says what they share).
 
 TorchRL's A2CLoss/ClipPPOLoss would need entropy_coeff=0 and loss_critic_type="l2" to match,
-and still cost more per call (distribution objects, key plumbing); these are the few lines
-of Tonic's maths.
-
-Deliberate differences from TorchRL's losses: the on-policy and MPO rows of the table in
-`tonic_trl.losses` (kept here until they are merged into it).
-<!-- on-policy and MPO rows -->
-| What | tonic_trl | TorchRL | Why |
-| --- | --- | --- | --- |
-| A2C/PPO/TRPO entropy bonus | `entropy_coeff=0` (None: 0) | A2CLoss/ClipPPOLoss `entropy_coeff=None`: 0.01 | Tonic's updaters have no entropy term |
-| A2C/PPO/TRPO critic distance | `loss_critic_type="l2"` | "smooth_l1" | Tonic's VRegression |
-| on-policy entropy (bonus and metric) | the mean over action dims of the per-dim entropy of the Gaussian under the policy (TanhNormal: the pre-tanh one), in loss_objective | the distribution's entropy (summed over dims, Monte Carlo for TanhNormal), as loss_entropy | Tonic's torch code |
-| on-policy log-probs | the policy's summed over the action dims (torch's Normal), the batch's [..., A] old log-probs too | `dist.log_prob(action)` as it comes | one log-prob per sample, as Tonic's |
-| a batch without advantages | a KeyError naming the key, unless `make_value_estimator(...)` was called (then TorchRL's estimator, GAE(0.99, 0.95) by default) | a default GAE(0.99, 0.95) computes them | the agents compute Tonic's lambda-returns (lambda 0.97, standardized advantages) in `replays.Segment` |
-| on-policy `reduction` | "mean" or "sum" (of the loss_* terms; the metrics stay means) | also "none" | the agents step scalar losses |
-| on-policy `critic_coeff` | scales loss_critic | also 0 / None: no critic loss | the agents step the critic with its own optimizer |
-| PPO `clip_epsilon` | a number (`ratio_clip`) | also a (low, high) tuple | Tonic's symmetric clip |
-| PPO early stop | "stop": approximate KL > `kl_threshold` (0.015) | none | Tonic's ClippedRatio stops its actor iterations there |
-| on-policy keywords not accepted | `samples_mc_entropy`, `separate_losses`, `clip_value`, `advantage_norm`, `normalize_advantage_exclude_dims`, `log_explained_variance`, `functional`, `delay_actor`, `max_importance_ratio`, `device` | | no counterpart in Tonic's updaters (TypeError) |
-| TRPO | `TRPOLoss` and `ConjugateGradient`; "kl" in its output | no TRPO loss | Tonic's TrustRegionPolicyGradient |
-| MPO | `MPOLoss`: duals per action dim, sized by `action_size`, `action_spec`, the actor's spec or the first batch's Gaussian | no MPO loss | Tonic's MaximumAPosterioriPolicyOptimization |
-| MPO's critic | ExpectedSARSA: r + d mean over 20 actions of pi' of Q'(s', a'), l2 | - | Tonic's |
-<!-- end of the on-policy and MPO rows -->
+and would still differ in the rows of the table in `tonic_trl.losses`; these are the few
+lines of Tonic's maths.
 """
 
 import torch

@@ -17,7 +17,7 @@ with the actor (Adam is per parameter, so one optimizer over both equals two).
 
 TorchRL's SACLoss was not configured: its TanhNormal uses the exact tanh log-det (with a
 clamped "safe" tanh), not Tonic's 1e-6 correction; and its update costs more than the
-same arithmetic written plainly (benchmark/results/interop.md). Tonic's SAC also keeps
+same arithmetic written plainly (benchmark/results/speed_offpolicy.md). Tonic's SAC also keeps
 a target actor that it updates but never uses: it is left out here.
 """
 

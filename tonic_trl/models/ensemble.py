@@ -4,7 +4,7 @@ Every `nn.Linear` of the networks becomes one `StackedLinear` holding the N weig
 stacked, so a forward pass costs one `baddbmm` per layer for all members, and one
 optimizer step covers them all. Each member keeps its own initial values (Tonic's twin
 critics are initialized independently). Timings against separate networks and `torch.vmap`
-are in benchmark/results/interop.md.
+are in benchmark/results/speed_offpolicy.md.
 """
 
 import contextlib

@@ -2,7 +2,7 @@
 
 Their `forward` does only what acting needs (no distribution object, no key plumbing:
 a stock ProbabilisticActor's per-step cost dominates on-policy collection with 64x64
-networks, benchmark/results/interop.md); the losses read them through `get_dist` or their
+networks, benchmark/results/speed_offpolicy.md); the losses read them through `get_dist` or their
 module, as they read any TorchRL actor.
 """
 
