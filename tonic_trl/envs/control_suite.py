@@ -135,18 +135,28 @@ class ControlSuiteEnv(gymnasium.Env):
                 task.visualize_reward = False
 
     def tonic_get_state(self):
-        physics = self.environment.physics
-        return {"rng": plain(self.environment.task.random.get_state()),
-                "physics": {"state": physics.get_state().tolist(), "time": float(physics.data.time),
-                            "step_count": int(self.environment._step_count)}}
+        return control_state(self.environment)
 
     def tonic_set_state(self, state):
-        version, key, position, has_gauss, gauss = state["rng"]
-        self.environment.task.random.set_state((version, np.asarray(key, np.uint32), position, has_gauss, gauss))
-        physics = self.environment.physics
-        if not hasattr(self.environment, "_reset_next_step") or self.environment._reset_next_step:
-            self.environment.reset()  # dm_control refuses to step before a first reset
-        with physics.reset_context():
-            physics.set_state(np.asarray(state["physics"]["state"]))
-        physics.data.time = state["physics"]["time"]
-        self.environment._step_count = state["physics"]["step_count"]
+        set_control_state(self.environment, state)
+
+
+def control_state(environment):
+    """A dm_control `control.Environment`'s state, as plain lists: the task's generator, the
+    physics state and time, and the step count."""
+    physics = environment.physics
+    return {"rng": plain(environment.task.random.get_state()),
+            "physics": {"state": physics.get_state().tolist(), "time": float(physics.data.time),
+                        "step_count": int(environment._step_count)}}
+
+
+def set_control_state(environment, state):
+    if not hasattr(environment, "_reset_next_step") or environment._reset_next_step:
+        environment.reset()  # dm_control refuses to step before a first reset (the generator is set after it)
+    version, key, position, has_gauss, gauss = state["rng"]
+    environment.task.random.set_state((version, np.asarray(key, np.uint32), position, has_gauss, gauss))
+    physics = environment.physics
+    with physics.reset_context():
+        physics.set_state(np.asarray(state["physics"]["state"]))
+    physics.data.time = state["physics"]["time"]
+    environment._step_count = state["physics"]["step_count"]
