@@ -8,17 +8,21 @@ The stack, in this order (TorchRL applies action transforms in reverse order):
 3. `ActionRescale()` if `scaled_actions` and the actions are continuous (a discrete spec,
    TorchRL's `Categorical`, has nothing to rescale; a one-hot spec is refused);
 4. `TimeFeature(max_episode_steps)` if `time_feature`.
-A user's TorchRL transforms go before ours (on the env given to `wrap`) or after
-them (`env.append_transform(...)`).
+A user's TorchRL transforms go before ours (on the env given to `wrap`: the result holds
+copies of them over its base env, as TorchRL's own nesting of `TransformedEnv`s does) or
+after them (`env.append_transform(...)`).
 """
 
 import sys
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from torchrl.data import Categorical, Composite, OneHot
 from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
 
+from tonic_trl.envs import state as env_states
 from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_entry, set_next
 from tonic_trl.envs.observations import layout
 from tonic_trl.envs.transforms import ActionRescale, ObservationKeys, TimeFeature, Timeouts
@@ -44,7 +48,10 @@ class TonicTransformedEnv(TransformedEnv):
     Over a `TonicEnv` (which always writes all its entries), `step` and
     `step_and_maybe_reset` skip TorchRL's generic completion and checks, and build the
     next root in one go (what `step_mdp` gives); resets go through TorchRL's `maybe_reset`.
-    Over any other env, every call is TorchRL's own."""
+    Over any other env, every call is TorchRL's own, and the env's outputs of its last step
+    or reset are kept (a reference) as the observations it acts on next: the state saves
+    them, with the base env's simulator state (`envs.state`), since a GymEnv or DMControlEnv
+    can't give them back; after `set_state`, the next full reset returns them."""
 
     @property
     def timeouts(self):
@@ -115,9 +122,35 @@ class TonicTransformedEnv(TransformedEnv):
 
     def _step(self, tensordict):
         lean = self._lean()
-        if lean is None or "_step" in entries(tensordict):
+        if lean is None:
+            next_tensordict = super()._step(tensordict)
+            self.__dict__["_root"] = next_tensordict  # the next root's entries, for get_state
+            return next_tensordict
+        if "_step" in entries(tensordict):
             return super()._step(tensordict)
         return self._lean_step(lean, tensordict)
+
+    def _records_roots(self):
+        """Whether this env keeps its next observations itself: over an env that can't give them
+        back (not a TonicEnv, nor an env with its own get_state/set_state)."""
+        return not env_states.own_state(self.base_env)
+
+    def _reset(self, tensordict=None, **kwargs):
+        if not self._records_roots():
+            return super()._reset(tensordict, **kwargs)
+        root = self.__dict__.pop("_restored_root", None)
+        full = tensordict is None or tensordict.get("_reset", None) is None
+        if root is None or not full:
+            root = super()._reset(tensordict, **kwargs)
+        if full:
+            self.__dict__["_root"] = root
+        return root
+
+    def reset(self, tensordict=None, **kwargs):
+        root = super().reset(tensordict, **kwargs)
+        if "_root" in self.__dict__:  # (a partial reset's root: the finished envs' reset, the others' step)
+            self.__dict__["_root"] = root
+        return root
 
     def step(self, tensordict):
         lean = self._lean()
@@ -141,50 +174,113 @@ class TonicTransformedEnv(TransformedEnv):
             following = self.maybe_reset(following)
         return tensordict, following
 
+    def _root_keys(self):
+        return [*self.observation_spec.keys(True, True), *self.full_done_spec.keys(True, True),
+                *self.state_spec.keys(True, True)]
+
     def get_state(self):
-        """The base env's state and the episode step counts; raises if the base has none."""
-        getter = getattr(self.base_env, "get_state", None)
-        if getter is None:
-            raise NotImplementedError(f"{type(self.base_env).__name__} has no get_state(): exact resume "
-                                      "needs env state (tonic_trl's Gym, Bullet and ControlSuite have it)")
+        """The base env's state, the transforms' and the episode step counts; over an env that
+        can't give back its observations, also the next observations (see the class docstring).
+        Raises `envs.state.StateError` (one line) where the base env has no state."""
+        base = self.base_env
+        state = {"kind": env_states.kind(base), "transforms": dict(self.transform.state_dict())}
+        if self._records_roots():
+            state["base"] = env_states.simulator_state(base)
+            root = self.__dict__.get("_root")
+            state["root"] = None if root is None else root.select(*self._root_keys(), strict=False).clone().to_dict()
+        else:
+            state["base"] = base.get_state()
         timeouts = self.timeouts
-        return {"base": getter(), "step_count": None if timeouts is None else timeouts.get_state()}
+        state["step_count"] = None if timeouts is None else timeouts.get_state()
+        return state
+
+    def state_problem(self, state):
+        """Why `state` can't be restored here (one line), or None."""
+        saved, here = state.get("kind", "TonicEnv"), env_states.kind(self.base_env)  # (older states: TonicEnv's)
+        if saved != here:
+            return f"the checkpoint holds the state of a {saved}, and this env is a {here}"
+        transforms = state.get("transforms")
+        if transforms is not None and set(transforms) != set(self.transform.state_dict()):
+            return "the env's transforms are not the ones the checkpoint's env had"
+        return None
 
     def set_state(self, state, continue_episodes=True):
         """Restores `get_state()`; with `continue_episodes`, the next `reset()` continues the
         saved episodes (observations and step counts) instead of starting new ones."""
-        self.base_env.set_state(state["base"], continue_episodes=continue_episodes)
+        problem = self.state_problem(state)
+        if problem is not None:
+            raise env_states.StateError(problem)
+        if state.get("transforms") is not None:
+            self.transform.load_state_dict(state["transforms"])
         timeouts = self.timeouts
+        if self._records_roots():
+            env_states.set_simulator_state(self.base_env, state["base"])
+            root = state["root"] if continue_episodes else None  # (its "step_count" holds the counts)
+            self.__dict__["_restored_root"] = None if root is None else TensorDict(
+                root, batch_size=self.batch_size, device=self.device)
+            return
+        self.base_env.set_state(state["base"], continue_episodes=continue_episodes)
         if timeouts is not None:
             timeouts.set_state(state["step_count"] if continue_episodes else None)
 
 
-def lift_time_limit(env):
-    """Removes the episode limit that `env`'s suite enforces; returns that limit (None if unknown).
-
-    tonic_trl envs enforce none (their raw envs are built without one). For a GymEnv the
-    gymnasium TimeLimit wrapper is given an unreachable limit, for a DMControlEnv the
-    suite's step limit is lifted."""
+def suite_limit(env):
+    """The episode length that `env` itself enforces (None: none, or unknown), read without
+    changing `env`: a GymEnv's gymnasium `TimeLimit`, a DMControlEnv's step limit, a tonic_trl
+    env's (its `Timeouts`', else its suite's), a batched env's workers' (the same for all)."""
+    if isinstance(env, TonicTransformedEnv) and env.max_episode_steps is not None:
+        return env.max_episode_steps
     if isinstance(env, TransformedEnv):
-        return lift_time_limit(env.base_env)
+        return suite_limit(env.base_env)
     if isinstance(env, TonicEnv):
         return env.default_max_episode_steps
-    raw = vars(env).get("_env")  # GymWrapper's and DMControlWrapper's suite env (no __getattr__ forwarding)
-    limit = None
-    if raw is not None and hasattr(raw, "_step_limit"):  # dm_control's control.Environment
-        if raw._step_limit != float("inf"):
-            limit = int(raw._step_limit)
-        raw._step_limit = float("inf")
-        return limit
-    import gymnasium
-    wrapper = raw
-    while isinstance(wrapper, gymnasium.Wrapper):
-        if isinstance(wrapper, gymnasium.wrappers.TimeLimit):
-            if wrapper._max_episode_steps < sys.maxsize:
-                limit = int(wrapper._max_episode_steps)
-            wrapper._max_episode_steps = sys.maxsize
-        wrapper = wrapper.env
-    return limit
+    if isinstance(env, BatchedEnvBase):
+        limits = set(map(suite_limit, _worker_samples(env)))
+        if len(limits) > 1:
+            raise ValueError(f"the {type(env).__name__}'s workers have different episode limits "
+                             f"({', '.join(map(str, limits))}): pass max_episode_steps")
+        return limits.pop()
+    environment = env_states.dm_control_env(env)
+    if environment is not None:
+        return None if environment._step_limit == float("inf") else int(environment._step_limit)
+    raw = env_states.gym_env(env)
+    limits = [wrapper._max_episode_steps for wrapper in env_states.time_limits(raw)] if raw is not None else []
+    limits = [limit for limit in limits if limit is not None and 0 <= limit < sys.maxsize]
+    return min(limits) if limits else None
+
+
+def _worker_samples(env):
+    """A batched env's worker envs: a started SerialEnv's own, else one built (and closed) per
+    distinct constructor, read here (a ParallelEnv's workers live in other processes)."""
+    started = vars(env).get("_envs")
+    if started:
+        return started
+    samples, seen = [], set()
+    for make, kwargs in zip(env.create_env_fn, env.create_env_kwargs):
+        key = (id(make), repr(sorted(kwargs.items())))
+        if key not in seen:
+            seen.add(key)
+            sample = make(**kwargs)
+            samples.append(sample)
+            sample.close()
+    return samples
+
+
+def lift_time_limit(env):
+    """Removes the episode limit that `env`'s suite enforces (a GymEnv's `TimeLimit`, a
+    DMControlEnv's step limit), on `env` itself. A batched env's workers can't be changed here."""
+    if isinstance(env, TransformedEnv):
+        return lift_time_limit(env.base_env)
+    environment = env_states.dm_control_env(env)
+    if environment is not None:
+        environment._step_limit = float("inf")
+        return
+    raw = env_states.gym_env(env)
+    if raw is None:
+        raise ValueError(f"wrap can't lift the episode limit of a {type(env).__name__}: build its envs "
+                         "with the longer limit")
+    for wrapper in env_states.time_limits(raw):
+        wrapper._max_episode_steps = sys.maxsize
 
 
 def discrete_actions(env):
@@ -227,47 +323,72 @@ def adapters(env, observation_keys=None):
     return transforms
 
 
+def unwrap(env):
+    """(the base env, copies of the transforms over it) of a (nested) TransformedEnv, else (env, [])."""
+    if not isinstance(env, TransformedEnv):
+        return env, []
+    base, transforms = unwrap(env.base_env)
+    own = env.transform
+    return base, transforms + [transform.clone() for transform in (own if isinstance(own, Compose) else [own])]
+
+
 def wrap(env, terminal_timeouts=False, time_feature=False, max_episode_steps="default",
          scaled_actions=True, observation_keys=None):
     """Tonic's stack on any TorchRL env (see the module docstring for the order).
 
-    `max_episode_steps="default"` takes the suite's own limit, which is then lifted so
-    that only `Timeouts` ends episodes on time; an int overrides it; None keeps the env's
-    own episode ends (then `Timeouts` only counts). `observation_keys` (root observation
-    entries, e.g. a GymEnv's dict space keys) keeps them as a nested dict observation in
-    that order instead of one concatenated vector. Returns a `TonicTransformedEnv`."""
-    suite_limit = lift_time_limit(env)
-    limit = suite_limit if max_episode_steps == "default" else max_episode_steps
+    `max_episode_steps="default"` takes the env's own limit (`suite_limit`: a GymEnv's
+    gymnasium `TimeLimit`, a DMControlEnv's step limit, a batched env's workers') as the
+    `Timeouts` limit; an int sets it; None keeps only the env's own episode ends (then
+    `Timeouts` only counts). `observation_keys` (root observation entries, e.g. a GymEnv's
+    dict space keys) keeps them as a nested dict observation in that order instead of one
+    concatenated vector. Returns a `TonicTransformedEnv` over `env`'s base env.
+
+    `env` itself is left as it is (the result steps its base env and holds copies of its
+    transforms), except that an int `max_episode_steps` longer than the env's own limit
+    lifts that limit on `env`'s suite, which `env` then no longer enforces either."""
+    base, given = unwrap(env)
+    if any(isinstance(transform, Timeouts) for transform in given):
+        raise ValueError("the env already has tonic_trl's stack (a Timeouts transform): wrap its base env, "
+                         "or append transforms to it")
+    own_limit = suite_limit(env)
+    limit = own_limit if max_episode_steps == "default" else max_episode_steps
     if time_feature and limit is None:
-        raise ValueError(f"time_feature needs an episode length: {type(env).__name__} has no known "
+        raise ValueError(f"time_feature needs an episode length: {type(base).__name__} has no known "
                          "limit, pass max_episode_steps")
+    if limit is not None and own_limit is not None and limit > own_limit:
+        lift_time_limit(env)
     transforms = adapters(env, observation_keys)
     transforms.append(Timeouts(limit, terminal=terminal_timeouts))
     if scaled_actions and not discrete_actions(env):
         transforms.append(ActionRescale())
     if time_feature:
         transforms.append(TimeFeature(limit))
-    return TonicTransformedEnv(env, Compose(*transforms))
+    return TonicTransformedEnv(base, Compose(*given, *transforms))
+
+
+def _transforms(env):
+    transform = env.transform if isinstance(env, TransformedEnv) else []
+    return list(transform) if isinstance(transform, Compose) else [transform]
 
 
 def for_agents(env):
     """`env` as tonic_trl's agents need it: a float32 "observation" and actions in [-1, 1].
 
-    A tonic_trl env (one with `ActionRescale`) is returned as is. Any other TorchRL env
-    gets only the adapters and `ActionRescale`, so that its own episode ends stay; its
-    action spec must be bounded."""
-    transforms = env.transform if isinstance(env, TransformedEnv) else []
-    if any(isinstance(t, ActionRescale) for t in (transforms if isinstance(transforms, Compose)
-                                                   else [transforms])):
+    A tonic_trl env with `ActionRescale` is returned as is. Any other TorchRL env gets only
+    the adapters and `ActionRescale`, so that its own episode ends stay; its action spec
+    must be bounded. The result is a `TonicTransformedEnv` (over `env`'s base env, with
+    copies of its transforms), whose state holds its next observations (exact resumes)."""
+    if isinstance(env, TonicTransformedEnv) and any(isinstance(t, ActionRescale) for t in _transforms(env)):
         return env
     needed = adapters(env)
     spec = env.action_spec
     unit = discrete_actions(env) or getattr(spec, "space", None) is not None and hasattr(spec.space, "low") and bool(
         (spec.space.low == -1).all() and (spec.space.high == 1).all())
-    if not unit:
+    if not unit and not any(isinstance(t, ActionRescale) for t in _transforms(env)):
         needed.append(ActionRescale())
-    if not needed:
+    if not needed and isinstance(env, TonicTransformedEnv):
         return env
-    adapted = TonicTransformedEnv(env, Compose(*needed))
+    base, given = unwrap(env)
+    adapted = TonicTransformedEnv(base, Compose(*given, *needed))
     adapted.action_spec  # noqa: B018  (raises now, with ActionRescale's message, if unbounded)
     return adapted
