@@ -121,8 +121,10 @@ WANDB_MODES = ("online", "offline", "off")
 def train(header=None, agent=None, environment=None, test_environment=None, trainer=None,
           before_training=None, after_training=None, parallel=1, sequential=1, seed=0, name=None,
           environment_name=None, checkpoint_name="last", path=None, wandb=None, wandb_project=None,
-          wandb_entity=None, wandb_group=None, command=None, device=None):
-    """Everything `python -m tonic_trl.train` does, callable from Python. `device` ('cpu',
+          wandb_entity=None, wandb_group=None, command=None, device=None, inexact_resume=False):
+    """Everything `python -m tonic_trl.train` does, callable from Python. `inexact_resume`
+    lets a resume continue in new episodes where the checkpoint lacks the envs' state (which
+    config.yaml's `resumes` then records). `device` ('cpu',
     'cuda', 'cuda:N', 'auto'; None: the run's recorded one on a resume, else the agent's own,
     else the CPU) is set on the agent and trainer, over any device in their expressions. `wandb` is
     'online', 'offline', True (WANDB_MODE's mode, else online), 'off' (or False), or None: off for a new run, and for a
@@ -154,6 +156,8 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             seed, name = resolved.get("seed", seed), resolved.get("name", name)
             environment_name = resolved.get("environment_name", environment_name)
             device = device or resolved.get("device")
+    if inexact_resume and resume_path is None:
+        raise UserError("--inexact-resume is for a resume: pass it with --path RUN")
     if agent is None:
         raise UserError("no agent: pass --agent, e.g. --agent 'tonic_trl.agents.UniformRandom()'")
     if environment is None:
@@ -251,14 +255,16 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             raise UserError(str(error)) from None
         if state is not None:
             try:
-                trainer_object.load(state)
+                inexact = trainer_object.load(state, exact=not inexact_resume)
             except checkpoint.CheckpointError as error:
                 raise UserError(str(error)) from None
             except (KeyError, RuntimeError, ValueError) as error:
                 raise UserError(f"checkpoint {checkpoint_file} does not fit this agent and env: "
                                 f"{_describe(error)}") from None
             Logger.log(f"Resuming {run_path} from {checkpoint_file}")
-            _record_resume(run_path, checkpoint_file, command, str(trainer_object.device))
+            if inexact is not None:
+                Logger.warning(f"an inexact resume (--inexact-resume): {inexact}; the envs start new episodes")
+            _record_resume(run_path, checkpoint_file, command, str(trainer_object.device), inexact)
 
         scope.update(agent=agent_object, environment=environment_object, test_environment=test_environment_object,
                      trainer=trainer_object, logger=logger)
@@ -380,12 +386,15 @@ def _check_wandb_installed():
                         "pip install -e '.[wandb]' (or pip install wandb)") from None
 
 
-def _record_resume(run_path, checkpoint_file, command, device):
+def _record_resume(run_path, checkpoint_file, command, device, inexact=None):
+    """Appends this resume to config.yaml's `resumes`; an inexact one with `inexact_resume`: why."""
     from tonic_trl.files import atomic_write_text
     config_file = os.path.join(run_path, "config.yaml")
     config = read_config(config_file)
-    config.setdefault("resumes", []).append({"checkpoint": checkpoint_file, "device": device,
-                                             "command": command or " ".join(sys.argv)})
+    resume = {"checkpoint": checkpoint_file, "device": device, "command": command or " ".join(sys.argv)}
+    if inexact is not None:
+        resume["inexact_resume"] = inexact
+    config.setdefault("resumes", []).append(resume)
     atomic_write_text(config_file, yaml.safe_dump(config, sort_keys=True))
 
 
@@ -405,6 +414,9 @@ def parser():
     parser.add_argument("--environment_name")
     parser.add_argument("--checkpoint", default="last")
     parser.add_argument("--path")
+    parser.add_argument("--inexact-resume", "--inexact_resume", dest="inexact_resume", action="store_true",
+                        help="resume a run whose checkpoint lacks the envs' state (an env that can't give "
+                             "it): the envs start new episodes, so the run continues but not exactly")
     parser.add_argument("--device", help="where the agent trains: cpu, cuda, cuda:N or auto (CUDA when "
                                          "available); default: the run's recorded device on a resume, else "
                                          "the agent's own, else cpu. The envs stay on the CPU")

@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, devices, seeding
 from tonic_trl.collectors import LeanCollector
+from tonic_trl.envs import state as env_states
 from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
 from tonic_trl.models import direct
@@ -280,27 +281,40 @@ class Trainer:
         path = checkpoint.path_for(self.path, self.steps)
         # Reset before the state is written, so a resumed run counts to its next save from here.
         self.steps_since_save = self.steps % self.save_steps
+        env_state, env_problem = _env_state(self.environment)
+        test_env_state, test_env_problem = _env_state(self.test_environment)
         checkpoint.save({
             "agent": self.agent.state_dict(), "trainer": self.state_dict(),
-            "rng": seeding.global_rng_state(), "env": _env_state(self.environment),
-            "test_env": _env_state(self.test_environment), "agent_class": type(self.agent).__name__,
+            "rng": seeding.global_rng_state(), "env": env_state, "test_env": test_env_state,
+            "env_problem": env_problem or (test_env_problem and f"the test env: {test_env_problem}"),
+            "agent_class": type(self.agent).__name__,
             "device": str(self.device),
             "logger": self.logger.state_dict() if self.logger is not None else None,
         }, path, replace=self.replace_checkpoint)
         self._call_hooks("checkpoint", path=path)
         return path
 
-    def load(self, state):
-        """Continues from a checkpoint's state (see `checkpoint.load`) when `run()` starts."""
+    def load(self, state, exact=True):
+        """Continues from a checkpoint's state (see `checkpoint.load`) when `run()` starts.
+
+        An exact resume needs the envs' states in the checkpoint, fitting these envs. With
+        `exact=False` a checkpoint without them is accepted: the envs and the trainer's episode
+        counts then start new episodes, so the run continues, but not exactly. Returns why the
+        resume is not exact, or None."""
         if state["trainer"]["scores"] is not None and len(state["trainer"]["scores"]) != self.workers:
             raise checkpoint.CheckpointError(
                 f"the checkpoint has {len(state['trainer']['scores'])} workers, this run {self.workers}")
-        if state.get("env") is None and self.environment is not None:
-            raise checkpoint.CheckpointError(
-                f"exact resume needs env state, and {_describe_env(self.environment)} has no get_state(): "
-                "resume runs on tonic_trl.envs.Gym, Bullet or ControlSuite (or an env with get_state/set_state)")
+        problem = _env_problem(self.environment, state.get("env"), state.get("env_problem")) or _env_problem(
+            self.test_environment, state.get("test_env"), state.get("env_problem"), "the test env: ")
+        if problem is not None and exact:
+            raise checkpoint.CheckpointError(f"exact resume needs the envs' state: {problem}; resume with "
+                                             "--inexact-resume to continue the run in new episodes")
         self.load_state_dict(state["trainer"])
+        if problem is not None:
+            state = {**state, "env": None, "test_env": None}
+            self.scores[:], self.lengths[:] = 0.0, 0
         self._resume_state = state
+        return problem
 
     def _restore(self, state):
         saved = torch.device(state.get("device") or "cpu")
@@ -319,19 +333,23 @@ class Trainer:
 
 
 def _env_state(env):
-    """The env's `get_state()`, or None where it has none (then a resume is refused)."""
-    getter = getattr(env, "get_state", None) if env is not None else None
-    if getter is None:
-        return None
+    """(the env's state, None), or (None, why it has none): a resume then needs to be inexact."""
+    if env is None:
+        return None, None
     try:
-        return getter()
-    except NotImplementedError:
+        return env_states.get_state(env), None
+    except NotImplementedError as error:  # (envs.state.StateError, or an env's own get_state refusing)
+        return None, str(error) or f"{type(env).__name__}.get_state() is not implemented"
+
+
+def _env_problem(env, state, reason, where=""):
+    """Why the checkpoint's `state` does not restore onto `env` (one line), or None."""
+    if env is None:
         return None
-
-
-def _describe_env(env):
-    base = getattr(env, "base_env", env)
-    return f"the env ({type(base).__name__})"
+    if state is None:
+        return f"the checkpoint holds no env state ({reason or 'its env gave none'})"
+    problem = env_states.problem(env, state)
+    return None if problem is None else where + problem
 
 
 def _episode_limit(env):
@@ -343,4 +361,4 @@ def _episode_limit(env):
 
 def _set_env_state(env, state, continue_episodes):
     if env is not None and state is not None:
-        env.set_state(state, continue_episodes=continue_episodes)
+        env_states.set_state(env, state, continue_episodes=continue_episodes)
