@@ -225,9 +225,8 @@ def test_checkpoint_none_and_overrides(runs, capsys, monkeypatch):
 def test_render_mode_rebuild_keeps_kwargs():
     from tonic_trl.envs import Gym
     env = Gym("Pendulum-v1", g=5.0)
-    base = play.tonic_env(env)
-    play.set_render_mode(base, "rgb_array")
-    raw = play.raw_env(base)
+    play.set_render_mode(env, "rgb_array")
+    raw = play.raw_env(env)
     assert raw.render_mode == "rgb_array" and raw.unwrapped.g == 5.0
     env.close()
 
@@ -315,8 +314,6 @@ def test_bad_arguments(runs, capsys, monkeypatch):
     assert_error(capsys, ["--episodes", "1"], "--path")
     assert_error(capsys, ["--path", path, "--agent", "tonic_trl.agents.NoSuchAgent()", "--episodes", "1"],
                  "could not evaluate --agent", "NoSuchAgent")
-    assert_error(capsys, ["--path", path, "--env", "tonic_trl.envs.distribute(lambda: tonic_trl.envs.Gym("
-                          "'Pendulum-v1'), 1, 2)", "--episodes", "1"], "not a batch of 2")
     assert_error(capsys, ["--path", path, "--episodes", "1", "--device", "banana"], "--device", "'banana'")
     with pytest.raises(SystemExit) as exit_:
         play.main(["--path", path, "--seed", "x"])

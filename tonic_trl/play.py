@@ -260,18 +260,17 @@ def build(header, agent_text, environment_text, seed, render_mode=None, device="
     `device` (over any device in the agent's expression: a run trained on a GPU plays anywhere)."""
     from tonic_trl import devices, seeding
     from tonic_trl.agents import Agent
-    from tonic_trl.train import UserError, _describe, evaluate, execute, namespace
+    from tonic_trl.train import UserError, _describe, evaluate, execute, make_environment, namespace
     try:
         device = devices.resolve(device)
     except devices.DeviceError as error:
         raise UserError(f"--device: {error}") from None
     scope = namespace()
     execute("header", header, scope)
-    env = evaluate("environment", environment_text, scope)
+    env = single_env(make_environment("environment", environment_text, scope))
     try:
-        base = tonic_env(env)
         if render_mode is not None:
-            set_render_mode(base, render_mode)
+            set_render_mode(env, render_mode)
         agent = evaluate("agent", agent_text, scope)
         if not isinstance(agent, Agent):
             raise UserError(f"--agent {agent_text!r} gave a {type(agent).__name__}, not a tonic_trl agent")
@@ -281,7 +280,7 @@ def build(header, agent_text, environment_text, seed, render_mode=None, device="
         try:
             agent.initialize(env.observation_spec, env.action_spec, seed=seeding.agent_seed(seed))
         except Exception as error:
-            raise UserError(f"{agent.name}.initialize() failed on {base.name}: {_describe(error)}") from None
+            raise UserError(f"{agent.name}.initialize() failed on {env_name(env)}: {_describe(error)}") from None
         if getattr(agent, "test_policy", None) is None:
             raise UserError(f"agent {agent.name} has no test_policy after initialize()")
     except BaseException:
@@ -290,26 +289,78 @@ def build(header, agent_text, environment_text, seed, render_mode=None, device="
     return env, agent
 
 
-def tonic_env(env):
-    """The `TonicEnv` under `env`, which must be a single tonic_trl env."""
+def single_env(env):
+    """`env` (as the trainer adapts it), or for a batch of envs one env of the same kind under
+    the same transforms: play runs one env."""
+    from torchrl.envs import Compose
+    from torchrl.envs.batched_envs import BatchedEnvBase
+
+    from tonic_trl.envs import TonicEnv, TonicTransformedEnv
+    from tonic_trl.envs.workers import Workers
+    from tonic_trl.envs.wrap import unwrap
+    from tonic_trl.train import UserError
+    base, transforms = unwrap(env)
+    if isinstance(base, TonicEnv) and (base.batch_size.numel() != 1 or not isinstance(base.workers, Workers)):
+        if base.factory is None:
+            raise UserError(f"play runs one env, not a batch of {base.batch_size.numel()}: pass a single env")
+        one = TonicEnv(Workers([base.factory()]), name=base.name, batched=False, factory=base.factory,
+                       default_max_episode_steps=base.default_max_episode_steps,
+                       observation_layout=base.observation_layout)
+    elif isinstance(base, BatchedEnvBase):
+        one = base.create_env_fn[0](**base.create_env_kwargs[0])
+    else:
+        return env
+    env.close()
+    return TonicTransformedEnv(one, Compose(*transforms))
+
+
+def env_name(env):
+    return getattr(env, "name", None) or type(env).__name__
+
+
+def raw_env(env):
+    """The gymnasium env under a single env (a tonic_trl env's, a GymEnv's), else None."""
     from torchrl.envs import TransformedEnv
 
     from tonic_trl.envs import TonicEnv
-    from tonic_trl.envs.workers import Workers
+    from tonic_trl.envs.state import gym_env
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    if isinstance(base, TonicEnv):
+        return base.workers.envs[0]
+    return gym_env(base)
+
+
+def _set_raw_env(env, raw):
+    from torchrl.envs import TransformedEnv
+
+    from tonic_trl.envs import TonicEnv
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    if isinstance(base, TonicEnv):
+        base.workers.envs[0] = raw
+    else:  # a GymEnv: its gymnasium env (GymWrapper keeps it in `_env`)
+        base._env = raw
+
+
+def control_environment(env):
+    """The dm_control `control.Environment` under a single env (a ControlSuite's, a DMControlEnv's),
+    else None."""
+    from torchrl.envs import TransformedEnv
+
+    from tonic_trl.envs.state import dm_control_env
+    raw = raw_env(env)
+    if raw is not None:
+        return raw.unwrapped.environment if is_control_suite(raw) else None
+    return dm_control_env(env.base_env if isinstance(env, TransformedEnv) else env)
+
+
+def _unrenderable(env, where):
+    """The error for an env that is neither a gymnasium nor a dm_control env."""
+    from torchrl.envs import TransformedEnv
+
     from tonic_trl.train import UserError
     base = env.base_env if isinstance(env, TransformedEnv) else env
-    if not isinstance(base, TonicEnv):
-        raise UserError(f"the environment is a {type(env).__name__}; play runs tonic_trl envs "
-                        "(tonic_trl.envs.Gym, Bullet or ControlSuite)")
-    if base.batch_size.numel() != 1 or not isinstance(base.workers, Workers):
-        raise UserError(f"play runs one env, not a batch of {base.batch_size.numel()}: "
-                        "pass a single env (no distribute)")
-    return base
-
-
-def raw_env(base):
-    """The gymnasium env stepped by a single `TonicEnv`."""
-    return base.workers.envs[0]
+    return UserError(f"play can't {where} {env_name(env)}: a {type(base).__name__} is neither a gymnasium nor "
+                     "a dm_control env; play it without rendering (--episodes N, no --video)")
 
 
 def is_control_suite(raw):
@@ -322,27 +373,35 @@ def is_bullet(raw):
     return "Bullet" in kind.__name__ or kind.__module__.startswith("pybullet")
 
 
-def set_render_mode(base, mode):
-    """Rebuilds the gymnasium env under `base` with `render_mode=mode`, from its own spec (so
-    with the same id and keyword arguments). dm_control envs render through their physics."""
+def set_render_mode(env, mode):
+    """Rebuilds the gymnasium env under `env` with `render_mode=mode`, from its own spec (so
+    with the same id, keyword arguments and time limit). dm_control envs render through their physics."""
     import gymnasium
 
+    from tonic_trl.envs.state import time_limits
     from tonic_trl.train import UserError
-    raw = raw_env(base)
+    raw = raw_env(env)
+    if raw is None:
+        if control_environment(env) is None:
+            raise _unrenderable(env, "record" if mode == "rgb_array" else "show")
+        return
     if is_control_suite(raw) or getattr(raw, "render_mode", None) == mode:
         return
+    name = env_name(env)
     modes = raw.metadata.get("render_modes", [])
     if mode not in modes:
-        raise UserError(f"{base.name} cannot render in mode {mode!r} (its modes: {', '.join(modes) or 'none'})")
+        raise UserError(f"{name} cannot render in mode {mode!r} (its modes: {', '.join(modes) or 'none'})")
     if raw.spec is None:
-        raise UserError(f"{base.name} has no gymnasium spec to rebuild it with render_mode={mode!r}: "
+        raise UserError(f"{name} has no gymnasium spec to rebuild it with render_mode={mode!r}: "
                         f"pass render_mode={mode!r} in --environment")
+    limits = time_limits(raw)  # (tonic_trl's raw envs have none: their limit is Timeouts')
     try:
-        rebuilt = gymnasium.make(raw.spec, max_episode_steps=-1, render_mode=mode)
+        rebuilt = gymnasium.make(raw.spec, max_episode_steps=limits[0]._max_episode_steps if limits else -1,
+                                 render_mode=mode)
     except Exception as error:
-        raise UserError(f"could not rebuild {base.name} with render_mode={mode!r}: "
+        raise UserError(f"could not rebuild {name} with render_mode={mode!r}: "
                         f"{type(error).__name__}: {error}") from None
-    base.workers.envs[0] = rebuilt
+    _set_raw_env(env, rebuilt)
     raw.close()
 
 
@@ -406,7 +465,7 @@ def load_weights(agent, env, checkpoint_file, args, resolved):
         observation = _dims([size]) if isinstance(size, int) else "{" + ", ".join(
             f"{key}: {_dims([value])}" for key, value in size.items()) + "}"
         trained = resolved.get("test_environment") or resolved.get("environment")
-        built = f"{agent.name} on {tonic_env(env).name} " \
+        built = f"{agent.name} on {env_name(env)} " \
                 f"(observation {observation}, action {_dims(env.action_spec.shape[-1:])})"
         overridden = args.agent is not None or args.environment is not None
         origin = f", the run's {resolved.get('agent')} on {trained}" if overridden and trained else ""
@@ -431,7 +490,6 @@ class Player:
         self.policy = OnDevice(agent.test_policy, getattr(agent, "device", None) or "cpu")
         self.limit, self.on_frame = episodes, on_frame
         self.output = output or sys.stdout
-        base = tonic_env(env)
         timeouts = getattr(env, "timeouts", None)  # the Timeouts transform of a tonic_trl env
         self.max_episode_steps = timeouts.max_episode_steps if timeouts is not None else None
         self.terminal_timeouts = timeouts.terminal if timeouts is not None else False
@@ -491,13 +549,15 @@ class Player:
         self.scores.append(score)
         self.lengths.append(length)
         if terminated:
-            ending = "timed out (terminal)" if self.terminal_timeouts and length >= self.max_episode_steps \
-                else "terminated"
+            ending = "timed out (terminal)" if self.terminal_timeouts and self._timed_out(length) else "terminated"
         else:
-            ending = "timed out" if length >= self.max_episode_steps else "truncated"
+            ending = "timed out" if self._timed_out(length) else "truncated"
         print(f"Episode {self.episodes}: score {score:.3f}, length {length}, {ending}, "
               f"reward min {low:.3f} max {high:.3f}, "
               f"global min {self.global_min:.3f} max {self.global_max:.3f}", file=self.output, flush=True)
+
+    def _timed_out(self, length):
+        return self.max_episode_steps is not None and length >= self.max_episode_steps
 
     def run(self):
         """Plays episodes until the limit is reached (forever without one)."""
@@ -508,12 +568,21 @@ class Player:
         return self.scores
 
 
-def render_frame(raw, name):
-    """One RGB frame (H, W, 3) uint8 from a gymnasium env in rgb_array mode."""
+def render_frame(env):
+    """One RGB frame (H, W, 3) uint8 of a single env: its gymnasium env's (rgb_array mode), or its
+    dm_control physics'."""
     import numpy as np
 
     from tonic_trl.train import UserError
-    frame = raw.render()
+    raw = raw_env(env)
+    if raw is not None:
+        frame = raw.render()
+    else:
+        environment = control_environment(env)
+        if environment is None:
+            raise _unrenderable(env, "record")
+        frame = environment.physics.render(height=480, width=640, camera_id=0)
+    name = env_name(env)
     if frame is None:
         raise UserError(f"{name} rendered no frame (is its render_mode 'rgb_array'?)")
     frame = np.asarray(frame)
@@ -524,10 +593,12 @@ def render_frame(raw, name):
     return frame[..., :3]
 
 
-def default_fps(raw):
-    if is_control_suite(raw):
-        return 1 / raw.unwrapped.environment.control_timestep()
-    return raw.metadata.get("render_fps") or 30
+def default_fps(env):
+    environment = control_environment(env)
+    if environment is not None:
+        return 1 / environment.control_timestep()
+    raw = raw_env(env)
+    return (raw.metadata.get("render_fps") if raw is not None else None) or 30
 
 
 class VideoWriter:
@@ -572,21 +643,23 @@ class VideoWriter:
 def record(env, agent, path, episodes, fps=None, renderer=True):
     """Plays `episodes` episodes and writes their frames (after each reset and step) to `path`."""
     from tonic_trl.train import UserError
-    base = tonic_env(env)
-    raw = raw_env(base)
-    fps = fps or default_fps(raw)
+    raw = raw_env(env)
+    if raw is None and control_environment(env) is None:
+        raise _unrenderable(env, "record")
+    mujoco = control_environment(env) is not None or "mujoco" in type(raw.unwrapped).__module__
+    fps = fps or default_fps(env)
     writer = VideoWriter(path, fps)
 
     def on_frame():
         try:
-            frame = render_frame(raw, base.name)
+            frame = render_frame(env)
         except UserError:
             raise
         except Exception as error:
-            if is_control_suite(raw) or "mujoco" in type(raw.unwrapped).__module__ or not renderer:
+            if mujoco or not renderer:
                 raise UserError(renderer_failure(_error_text(error), renderer)) from None
             message = " ".join(str(error).split())
-            raise UserError(f"could not render {base.name} ({type(error).__name__}: {message})") from None
+            raise UserError(f"could not render {env_name(env)} ({type(error).__name__}: {message})") from None
         writer.append(frame)
 
     player = Player(env, agent, episodes, on_frame=on_frame)
@@ -611,17 +684,18 @@ def record(env, agent, path, episodes, fps=None, renderer=True):
 
 def watch(env, agent, episodes=None):
     """Shows the agent in a window: gymnasium's human mode, PyBullet's GUI or dm_control's viewer."""
-    base = tonic_env(env)
-    raw = raw_env(base)
-    if is_control_suite(raw):
+    if control_environment(env) is not None:
         return view_control_suite(env, agent, episodes)
+    raw = raw_env(env)
+    if raw is None:
+        raise _unrenderable(env, "show")
     bullet = is_bullet(raw)
     # gymnasium envs in human mode draw themselves in reset() and step(); PyBullet's are drawn
     # (and paced) by render(), which must first run before the reset that opens the GUI.
     on_frame = raw.render if bullet else None
     if bullet:
         raw.unwrapped.render()  # past gymnasium's order check, which refuses a render before reset
-    print(f"Showing {base.name}; stop with Ctrl+C", file=sys.stderr)
+    print(f"Showing {env_name(env)}; stop with Ctrl+C", file=sys.stderr)
     player = Player(env, agent, episodes, on_frame=on_frame)
     try:
         player.run()
@@ -638,11 +712,11 @@ class ViewerEnvironment:
 
     def __init__(self, player):
         self.player = player
-        self.raw = raw_env(tonic_env(player.env))
+        self.environment = control_environment(player.env)
 
     @property
     def physics(self):
-        return self.raw.unwrapped.environment.physics
+        return self.environment.physics
 
     def action_spec(self):
         from dm_env import specs
@@ -687,7 +761,7 @@ def view_control_suite(env, agent, episodes=None):
     environment = ViewerEnvironment(player)
     print("dm_control viewer: Space starts and pauses, Backspace restarts the episode, [ and ] switch cameras, "
           "double-click then Ctrl+drag applies a force; close the window to stop", file=sys.stderr)
-    viewer.launch(environment, policy=environment.policy, title=f"tonic_trl: {tonic_env(env).name}")
+    viewer.launch(environment, policy=environment.policy, title=f"tonic_trl: {env_name(env)}")
     return player
 
 
