@@ -15,7 +15,8 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from tonic_trl import seeding
-from tonic_trl.envs import Bullet, ControlSuite, Gym, TimeFeature, distribute
+from tonic_trl.envs import Bullet, ControlSuite, Gym, TimeFeature, distribute, wrap
+from tonic_trl.envs.wrap import for_agents
 
 from helpers import closing  # noqa: F401  (a fixture)
 
@@ -705,3 +706,202 @@ def test_control_suite_reward_colours_at_render():
     ours.environment.task.after_step = lambda physics: counted.append(physics)
     ours.show_reward()
     assert counted == []
+
+
+# ---------------------------------------------------------------------------
+# 9. TorchRL's own envs through `wrap`: state, the env given, TorchRL's tooling, batches
+
+
+def _gymenv(*args, **kwargs):
+    from torchrl.envs import GymEnv
+    return GymEnv(*args, **kwargs)
+
+
+def _dmcontrol(*args):
+    from torchrl.envs import DMControlEnv
+    return DMControlEnv(*args)
+
+
+def _serial(count, make):
+    from torchrl.envs import SerialEnv
+    return SerialEnv(count, make)
+
+
+def _scaled(env):
+    from torchrl.envs import RewardScaling
+    return TransformedEnv(env, RewardScaling(0.0, 0.1))
+
+
+TORCHRL_STATE_BUILDERS = {
+    "GymEnv-Hopper-time_feature": lambda: wrap(_gymenv("Hopper-v5"), max_episode_steps=12, time_feature=True),
+    "GymEnv-own-limit": lambda: wrap(_gymenv("Hopper-v5", max_episode_steps=12), max_episode_steps=None),
+    "DMControlEnv": lambda: wrap(_dmcontrol("cartpole", "swingup"), max_episode_steps=12),
+    "SerialEnv-GymEnv": lambda: wrap(_serial(2, lambda: _gymenv("Hopper-v5")), max_episode_steps=12),
+    "TransformedEnv-GymEnv": lambda: wrap(_scaled(_gymenv("Pendulum-v1")), max_episode_steps=12),
+    "unwrapped-GymEnv": lambda: for_agents(_gymenv("Pendulum-v1", max_episode_steps=12)),
+}
+
+
+@pytest.mark.parametrize("builder", list(TORCHRL_STATE_BUILDERS.values()), ids=list(TORCHRL_STATE_BUILDERS))
+def test_torchrl_env_state_restore_resumes_exactly(builder, closing):
+    """As test_state_restore_resumes_exactly, on TorchRL's envs: a fresh env seeded otherwise
+    continues the saved episodes, its next observation, generator and time limit included."""
+    env = builder()
+    closing(env)
+    env.set_seed(5)
+    actions = fixed_actions(env, 20, seed=5)
+    _, td = rollout(env, actions[:7])
+    saved_observation = td["observation"].clone()
+    state = torch.load(_saved(env.get_state()), weights_only=True)
+    after, _ = rollout(env, actions[7:], td)
+    assert bool(after[4]["next", "done"].all())  # the episodes end at step 12 (truncated or terminated)
+
+    fresh = builder()
+    closing(fresh)
+    fresh.set_seed(123)
+    fresh.set_state(state)
+    resumed = fresh.reset()
+    assert torch.equal(resumed["observation"], saved_observation)
+    replay, _ = rollout(fresh, actions[7:], resumed)
+    for key in [("next", "observation"), ("next", "reward"), ("next", "truncated"), ("next", "terminated")]:
+        assert torch.equal(torch.stack([step[key] for step in replay]), torch.stack([step[key] for step in after])), key
+    assert not torch.equal(fresh.reset()["observation"], resumed["observation"])  # a later reset is a new episode
+
+
+def _saved(state):
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return buffer
+
+
+def test_torchrl_env_state_restore_without_continuing(closing):
+    """The test env's case: the generator continues, the next reset starts a new episode."""
+    env = wrap(_gymenv("Pendulum-v1"))
+    closing(env)
+    env.set_seed(0)
+    rollout(env, fixed_actions(env, 4))
+    state = env.get_state()
+    expected = env.reset()
+    fresh = wrap(_gymenv("Pendulum-v1"))
+    closing(fresh)
+    fresh.set_seed(1)
+    fresh.set_state(state, continue_episodes=False)
+    started = fresh.reset()
+    assert int(started["step_count"]) == 0
+    assert torch.equal(started["observation"], expected["observation"])
+
+
+def test_torchrl_env_without_state_is_one_named_line(closing):
+    from torchrl.envs import GymWrapper, ParallelEnv
+
+    from tonic_trl.envs.state import StateError, get_state
+
+    class Still(gymnasium.Env):
+        observation_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = gymnasium.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(2, np.float32), 0.0, False, False, {}
+
+    still = wrap(GymWrapper(Still()), max_episode_steps=5)
+    closing(still)
+    still.reset()
+    with pytest.raises(StateError, match=r"^the GymWrapper's Still has no state to save \(no MuJoCo data"):
+        still.get_state()
+    parallel = wrap(ParallelEnv(2, lambda: _gymenv("Pendulum-v1")))
+    closing(parallel)
+    with pytest.raises(StateError, match="ParallelEnv's workers run in other processes"):
+        parallel.get_state()
+    plain = _gymenv("Pendulum-v1")
+    closing(plain)
+    plain.reset()
+    with pytest.raises(StateError, match="GymEnv does not record the observations it acts on next: wrap it"):
+        get_state(plain)
+
+
+def test_torchrl_env_state_refuses_another_kind_of_env(closing):
+    from tonic_trl.envs.state import StateError
+    ours, theirs = Gym("Pendulum-v1"), wrap(_gymenv("Pendulum-v1"))
+    closing(ours)
+    closing(theirs)
+    for env in (ours, theirs):
+        env.reset()
+    with pytest.raises(StateError, match="^the checkpoint holds the state of a GymEnv, and this env is a TonicEnv$"):
+        ours.set_state(theirs.get_state())
+    with pytest.raises(StateError, match="state of a TonicEnv, and this env is a GymEnv"):
+        theirs.set_state(ours.get_state())
+
+
+def test_wrap_leaves_the_env_given_unchanged(closing):
+    from torchrl.envs import RewardScaling
+    gym = _gymenv("Pendulum-v1")
+    closing(gym)
+    wrapped = wrap(gym, max_episode_steps=50)
+    assert wrapped.max_episode_steps == 50
+    assert gym.rollout(300).shape == torch.Size([200])  # its own TimeLimit still ends its episodes
+    assert wrap(gym).max_episode_steps == 200
+    dm = _dmcontrol("cartpole", "swingup")
+    closing(dm)
+    wrap(dm, max_episode_steps=20).rollout(30)
+    assert dm._env._step_limit == 1000  # (a rollout to it would cost 1,000 steps)
+    scaled = _scaled(_gymenv("Pendulum-v1"))
+    closing(scaled)
+    given = scaled.transform
+    wrapped = wrap(scaled)
+    assert scaled.transform is given and type(given) is RewardScaling  # its transform stays its own
+    assert type(wrapped.transform[0]) is RewardScaling and wrapped.transform[0] is not given
+    assert scaled.rollout(5).shape == torch.Size([5])
+    # The one change, as wrap's docstring says: a limit longer than the env's own lifts it.
+    longer = _gymenv("Pendulum-v1")
+    closing(longer)
+    assert wrap(longer, max_episode_steps=230).rollout(400, break_when_any_done=True).shape == torch.Size([230])
+    assert longer.rollout(400).shape == torch.Size([400])
+
+
+def test_wrap_of_a_transformed_env_passes_torchrl_tooling(closing):
+    """A TorchRL transform before ours: check_env_specs, random rollouts and a Collector's random
+    frames work, and the transform runs (rewards scaled by 0.1, same seed and actions)."""
+    from torchrl.collectors import Collector
+    env = wrap(_scaled(_gymenv("Pendulum-v1")))
+    closing(env)
+    check_env_specs(env, seed=0)
+    assert env.rollout(10).shape == torch.Size([10])
+    collector = Collector(env, None, frames_per_batch=40, total_frames=80, init_random_frames=60)
+    batches = [batch for batch in collector]
+    collector.shutdown(close_env=False)
+    assert [batch.numel() for batch in batches] == [40, 40]
+    assert bool((batches[0]["action"].abs() <= 1).all())
+    reference = wrap(_gymenv("Pendulum-v1"))
+    closing(reference)
+    actions = fixed_actions(env, 6, seed=2)
+    rewards = []
+    for each in (env, reference):
+        each.set_seed(3)
+        steps, _ = rollout(each, actions)
+        rewards.append(torch.stack([step["next", "reward"] for step in steps]))
+    torch.testing.assert_close(rewards[0], 0.1 * rewards[1], rtol=1e-6, atol=0)
+    assert not torch.equal(rewards[0], rewards[1])
+
+
+@pytest.mark.parametrize("batched", ["SerialEnv", "ParallelEnv"])
+def test_batched_torchrl_envs_get_their_limit_and_the_time_feature(batched, closing):
+    from torchrl.envs import ParallelEnv, SerialEnv
+    kind = {"SerialEnv": SerialEnv, "ParallelEnv": ParallelEnv}[batched]
+    env = wrap(kind(2, lambda: _gymenv("Pendulum-v1")), time_feature=True)
+    closing(env)
+    assert env.max_episode_steps == 200  # the workers' gymnasium limit
+    assert env.observation_spec["observation"].shape == torch.Size([2, 4])
+    if batched == "ParallelEnv":
+        return  # (its worker processes cost seconds to start; SerialEnv steps the same transforms)
+    steps, root = rollout(env, [action_of(env, [0.3])] * 201)
+    features = torch.stack([step["next", "observation"][:, -1] for step in steps])
+    counts = np.array([*range(1, 201), 1])  # the step counts after each step: the 201st follows a reset
+    np.testing.assert_allclose(features.numpy(), np.repeat(-1 + 2 * counts[:, None] / 200, 2, 1), rtol=0, atol=1e-6)
+    assert torch.equal(root["observation"][:, -1], torch.full((2,), -0.99))
+    assert [int(step["next", "truncated"].sum()) for step in steps].count(2) == 1
+    with pytest.raises(ValueError, match="different episode limits"):
+        wrap(SerialEnv(2, [lambda: _gymenv("Pendulum-v1"), lambda: _gymenv("Pendulum-v1", max_episode_steps=9)]))

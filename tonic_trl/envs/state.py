@@ -127,8 +127,8 @@ def simulator_state(env):
     if raw is not None:
         state = env_state(raw)
         if state["physics"] is None:
-            raise StateError(f"the GymEnv's {type(raw.unwrapped).__name__} has no state to save (no MuJoCo "
-                             "data, state array or tonic_get_state())")
+            raise StateError(f"the {type(env).__name__}'s {type(raw.unwrapped).__name__} has no state to save "
+                             "(no MuJoCo data, state array or tonic_get_state())")
         return {"env": state, "time_limits": [wrapper._elapsed_steps for wrapper in time_limits(raw)]}
     environment = dm_control_env(env)
     if environment is not None:
