@@ -28,6 +28,12 @@ class StateError(NotImplementedError):
     """An env whose state can't be saved or restored; the message says which and why."""
 
 
+def own_state(env):
+    """Whether `env`'s class has get_state()/set_state() (read on the class: a SerialEnv's
+    attribute lookup forwards to its workers)."""
+    return callable(getattr(type(env), "get_state", None)) and callable(getattr(type(env), "set_state", None))
+
+
 def gym_env(env):
     """The gymnasium env of a GymWrapper (GymEnv), else None."""
     from torchrl.envs.libs.gym import GymWrapper
@@ -78,12 +84,6 @@ def kind(env):
     if isinstance(env, TransformedEnv):
         return f"TransformedEnv({kind(env.base_env)})"
     return type(env).__name__
-
-
-def own_state(env):
-    """Whether `env`'s class has get_state()/set_state() (read on the class: a SerialEnv's
-    attribute lookup forwards to its workers)."""
-    return callable(getattr(type(env), "get_state", None)) and callable(getattr(type(env), "set_state", None))
 
 
 def get_state(env):
