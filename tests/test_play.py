@@ -391,3 +391,40 @@ def test_quiet_renderer_cleanup_drops_only_opengl_errors():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "a real bug" in result.stderr and "OSMesaDestroyContext" not in result.stderr
+
+
+def _scores(capsys, arguments):
+    code, out, err = run(capsys, arguments)
+    assert code == 0, err
+    return episodes(out)
+
+
+def test_play_runs_every_env_the_trainer_accepts(runs, capsys, monkeypatch):
+    """A batch plays as one env of it (with the same seed, the same episode as that env alone);
+    an unwrapped TorchRL env gets the trainer's adaptation, and its own limit ends it."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    path = runs["pendulum"]
+    (alone,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4"])
+    (batch,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4", "--environment",
+                                "tonic_trl.envs.distribute(lambda: tonic_trl.envs.Gym('Pendulum-v1'), 1, 2)"])
+    assert batch == alone and alone[1:] == (200, "timed out")
+    (gymenv,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4",
+                                 "--environment", "torchrl.envs.GymEnv('Pendulum-v1')"])
+    assert gymenv[1:] == (200, "truncated")  # gymnasium's TimeLimit, not a Timeouts transform
+    (serial,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4", "--environment",
+                                 "torchrl.envs.SerialEnv(2, lambda: torchrl.envs.GymEnv('Pendulum-v1'))"])
+    assert serial == gymenv
+
+
+def test_an_env_play_cannot_render_is_one_line():
+    from torchrl.envs import Compose, PendulumEnv
+
+    from tonic_trl.envs import TonicTransformedEnv
+    from tonic_trl.train import UserError
+    env = TonicTransformedEnv(PendulumEnv(), Compose())
+    with pytest.raises(UserError, match="^play can't record PendulumEnv: a PendulumEnv is neither a gymnasium "
+                                        r"nor a dm_control env; play it without rendering \(--episodes N"):
+        play.set_render_mode(env, "rgb_array")
+    with pytest.raises(UserError, match="^play can't show PendulumEnv"):
+        play.watch(env, None)

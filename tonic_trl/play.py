@@ -310,7 +310,7 @@ def single_env(env):
         one = base.create_env_fn[0](**base.create_env_kwargs[0])
     else:
         return env
-    env.close()
+    env.close(raise_if_closed=False)  # (a batch not started yet counts as closed)
     return TonicTransformedEnv(one, Compose(*transforms))
 
 

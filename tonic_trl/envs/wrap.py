@@ -269,6 +269,8 @@ def _worker_samples(env):
 def lift_time_limit(env):
     """Removes the episode limit that `env`'s suite enforces (a GymEnv's `TimeLimit`, a
     DMControlEnv's step limit), on `env` itself. A batched env's workers can't be changed here."""
+    if isinstance(env, TonicEnv):
+        return  # its raw envs enforce no limit (the suite's is only its default_max_episode_steps)
     if isinstance(env, TransformedEnv):
         return lift_time_limit(env.base_env)
     environment = env_states.dm_control_env(env)
