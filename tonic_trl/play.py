@@ -292,14 +292,14 @@ def build(header, agent_text, environment_text, seed, render_mode=None, device="
 def single_env(env):
     """`env` (as the trainer adapts it), or for a batch of envs one env of the same kind under
     the same transforms: play runs one env."""
-    from torchrl.envs import Compose
+    from torchrl.envs import Compose, TransformedEnv
     from torchrl.envs.batched_envs import BatchedEnvBase
 
     from tonic_trl.envs import TonicEnv, TonicTransformedEnv
     from tonic_trl.envs.workers import Workers
     from tonic_trl.envs.wrap import unwrap
     from tonic_trl.train import UserError
-    base, transforms = unwrap(env)
+    base = env.base_env if isinstance(env, TransformedEnv) else env  # (the trainer's adaptation: one level)
     if isinstance(base, TonicEnv) and (base.batch_size.numel() != 1 or not isinstance(base.workers, Workers)):
         if base.factory is None:
             raise UserError(f"play runs one env, not a batch of {base.batch_size.numel()}: pass a single env")
@@ -310,6 +310,7 @@ def single_env(env):
         one = base.create_env_fn[0](**base.create_env_kwargs[0])
     else:
         return env
+    _, transforms = unwrap(env)
     env.close(raise_if_closed=False)  # (a batch not started yet counts as closed)
     return TonicTransformedEnv(one, Compose(*transforms))
 
