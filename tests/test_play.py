@@ -225,9 +225,8 @@ def test_checkpoint_none_and_overrides(runs, capsys, monkeypatch):
 def test_render_mode_rebuild_keeps_kwargs():
     from tonic_trl.envs import Gym
     env = Gym("Pendulum-v1", g=5.0)
-    base = play.tonic_env(env)
-    play.set_render_mode(base, "rgb_array")
-    raw = play.raw_env(base)
+    play.set_render_mode(env, "rgb_array")
+    raw = play.raw_env(env)
     assert raw.render_mode == "rgb_array" and raw.unwrapped.g == 5.0
     env.close()
 
@@ -315,8 +314,6 @@ def test_bad_arguments(runs, capsys, monkeypatch):
     assert_error(capsys, ["--episodes", "1"], "--path")
     assert_error(capsys, ["--path", path, "--agent", "tonic_trl.agents.NoSuchAgent()", "--episodes", "1"],
                  "could not evaluate --agent", "NoSuchAgent")
-    assert_error(capsys, ["--path", path, "--env", "tonic_trl.envs.distribute(lambda: tonic_trl.envs.Gym("
-                          "'Pendulum-v1'), 1, 2)", "--episodes", "1"], "not a batch of 2")
     assert_error(capsys, ["--path", path, "--episodes", "1", "--device", "banana"], "--device", "'banana'")
     with pytest.raises(SystemExit) as exit_:
         play.main(["--path", path, "--seed", "x"])
@@ -394,3 +391,40 @@ def test_quiet_renderer_cleanup_drops_only_opengl_errors():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "a real bug" in result.stderr and "OSMesaDestroyContext" not in result.stderr
+
+
+def _scores(capsys, arguments):
+    code, out, err = run(capsys, arguments)
+    assert code == 0, err
+    return episodes(out)
+
+
+def test_play_runs_every_env_the_trainer_accepts(runs, capsys, monkeypatch):
+    """A batch plays as one env of it (with the same seed, the same episode as that env alone);
+    an unwrapped TorchRL env gets the trainer's adaptation, and its own limit ends it."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    path = runs["pendulum"]
+    (alone,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4"])
+    (batch,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4", "--environment",
+                                "tonic_trl.envs.distribute(lambda: tonic_trl.envs.Gym('Pendulum-v1'), 1, 2)"])
+    assert batch == alone and alone[1:] == (200, "timed out")
+    (gymenv,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4",
+                                 "--environment", "torchrl.envs.GymEnv('Pendulum-v1')"])
+    assert gymenv[1:] == (200, "truncated")  # gymnasium's TimeLimit, not a Timeouts transform
+    (serial,) = _scores(capsys, ["--path", path, "--episodes", "1", "--seed", "4", "--environment",
+                                 "torchrl.envs.SerialEnv(2, lambda: torchrl.envs.GymEnv('Pendulum-v1'))"])
+    assert serial == gymenv
+
+
+def test_an_env_play_cannot_render_is_one_line():
+    from torchrl.envs import Compose, PendulumEnv
+
+    from tonic_trl.envs import TonicTransformedEnv
+    from tonic_trl.train import UserError
+    env = TonicTransformedEnv(PendulumEnv(), Compose())
+    with pytest.raises(UserError, match="^play can't record PendulumEnv: a PendulumEnv is neither a gymnasium "
+                                        r"nor a dm_control env; play it without rendering \(--episodes N"):
+        play.set_render_mode(env, "rgb_array")
+    with pytest.raises(UserError, match="^play can't show PendulumEnv"):
+        play.watch(env, None)
