@@ -2,6 +2,10 @@
 
 __version__ = "0.1.0"
 
+from tonic_trl.threads import passive_wait as _passive_wait  # noqa: E402
+
+_passive_wait()  # before anything loads torch, whose OpenMP reads its wait policy once (tonic_trl/threads.py)
+
 
 def __getattr__(name):
     # Lazy, so that `import tonic_trl` stays cheap and `tonic_trl.Trainer` still works.

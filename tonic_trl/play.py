@@ -85,6 +85,8 @@ def parser():
     parser.add_argument("--episodes", type=int, help="stop after this many episodes (default with --video: 1)")
     parser.add_argument("--video", help="record offscreen into this .mp4 or .gif file")
     parser.add_argument("--fps", type=float, help="video frame rate (default: the env's)")
+    parser.add_argument("--threads", help="torch's CPU threads, at most the cores this process may use "
+                                          "(default 1: tonic_trl/threads.py says why)")
     return parser
 
 
@@ -160,8 +162,13 @@ def _check_arguments(args, window, error):
 
 def play(args, window, renderer=True):
     """Everything `python -m tonic_trl.play` does after parsing; raises UserError on bad input."""
+    from tonic_trl.threads import ThreadsError, configure
     from tonic_trl.train import UserError
     _check_arguments(args, window, UserError)
+    try:  # before anything runs torch
+        configure(getattr(args, "threads", None), device=args.device)
+    except ThreadsError as error:
+        raise UserError(str(error)) from None
     resolved, checkpoint_file = {}, None
     if args.path is not None:
         resolved = read_run(args.path, UserError)

@@ -121,16 +121,19 @@ WANDB_MODES = ("online", "offline", "off")
 def train(header=None, agent=None, environment=None, test_environment=None, trainer=None,
           before_training=None, after_training=None, parallel=1, sequential=1, seed=0, name=None,
           environment_name=None, checkpoint_name="last", path=None, wandb=None, wandb_project=None,
-          wandb_entity=None, wandb_group=None, command=None, device=None):
+          wandb_entity=None, wandb_group=None, command=None, device=None, threads=None):
     """Everything `python -m tonic_trl.train` does, callable from Python. `device` ('cpu',
     'cuda', 'cuda:N', 'auto'; None: the run's recorded one on a resume, else the agent's own,
-    else the CPU) is set on the agent and trainer, over any device in their expressions. `wandb` is
+    else the CPU) is set on the agent and trainer, over any device in their expressions. `threads`
+    (None: the run's recorded --threads on a resume, else `tonic_trl.threads`' rule) sets torch's
+    CPU threads. `wandb` is
     'online', 'offline', True (WANDB_MODE's mode, else online), 'off' (or False), or None: off for a new run, and for a
     resume whatever the run used (its W&B run continues)."""
     arguments = dict(header=header, agent=agent, environment=environment, test_environment=test_environment,
                      trainer=trainer, before_training=before_training, after_training=after_training,
                      parallel=parallel, sequential=sequential, seed=seed, name=name,
-                     environment_name=environment_name, checkpoint=checkpoint_name, path=path, device=device)
+                     environment_name=environment_name, checkpoint=checkpoint_name, path=path, device=device,
+                     threads=threads)
     candidates, resume_path, config = [], None, None
     if path is not None:
         config_file = os.path.join(path, "config.yaml")
@@ -154,6 +157,7 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             seed, name = resolved.get("seed", seed), resolved.get("name", name)
             environment_name = resolved.get("environment_name", environment_name)
             device = device or resolved.get("device")
+            threads = threads if threads is not None else config.get("threads")
     if agent is None:
         raise UserError("no agent: pass --agent, e.g. --agent 'tonic_trl.agents.UniformRandom()'")
     if environment is None:
@@ -169,6 +173,12 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
         raise UserError(f"--device: {error}") from None
     if device is not None and device.type not in ("cpu", "cuda", "mps"):
         raise UserError(f"--device {device}: not a device to train on (cpu, cuda, cuda:<index> or auto)")
+    from tonic_trl.threads import ThreadsError, configure, parse
+    try:  # before the header and anything else runs torch
+        arguments["threads"] = threads = parse(threads)
+        threads_used = configure(threads, workers=int(parallel), device=device)
+    except ThreadsError as error:
+        raise UserError(str(error)) from None
     from tonic_trl.logger import Logger, WandbError
     wandb_mode = _wandb_mode(wandb, resume_path)
     wandb_flags = {"project": wandb_project, "entity": wandb_entity, "group": wandb_group}
@@ -224,7 +234,7 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
                 "agent": agent, "environment": environment, "test_environment": test_environment,
                 "trainer": trainer, "header": header, "name": name, "environment_name": environment_name,
                 "seed": seed, "parallel": parallel, "sequential": sequential,
-                "device": str(agent_object.device),
+                "device": str(agent_object.device), "threads": threads_used,
                 "command": command or " ".join(sys.argv), "versions": versions()}}
         checkpoint_file, state = None, None
         if candidates:
@@ -408,6 +418,9 @@ def parser():
     parser.add_argument("--device", help="where the agent trains: cpu, cuda, cuda:N or auto (CUDA when "
                                          "available); default: the run's recorded device on a resume, else "
                                          "the agent's own, else cpu. The envs stay on the CPU")
+    parser.add_argument("--threads", help="torch's CPU threads in the trainer, at most the cores this process "
+                                          "may use; default: the run's recorded --threads on a resume, else 1 "
+                                          "(tonic_trl/threads.py says why); env workers use 1 each")
     parser.add_argument("--wandb", nargs="?", const=True, choices=WANDB_MODES,
                         help="also log to Weights & Biases: online, offline (no network; `wandb sync` "
                              "later) or off; without a value, WANDB_MODE's or online. A resume continues "

@@ -8,7 +8,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tonic_trl import checkpoint, devices, seeding
+from tonic_trl import checkpoint, devices, seeding, threads
 from tonic_trl.collectors import LeanCollector
 from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
@@ -235,6 +235,7 @@ class Trainer:
         self._call_hooks("epoch_end")
         if self.logger is not None:
             self.logger.dump()
+        threads.check_sharing()  # one warning per process when other work slows it
         self.steps_in_epoch = 0
         self._epoch_start, self.epoch_seconds = time.monotonic(), 0.0
 

@@ -169,6 +169,8 @@ def set_env_state(env, state):
 
 def _serve(connection, payload):
     """A worker process: builds its envs, then answers (method, args) messages."""
+    from tonic_trl.threads import for_worker
+    for_worker()
     make_env, count = cloudpickle.loads(payload)
     workers = Workers([make_env() for _ in range(count)])
     while True:
