@@ -42,7 +42,6 @@ import time
 
 OK, FAILED, BAD_INPUT, INTERRUPTED = 0, 1, 2, 130
 SCORE = "test/episode_score/mean"
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DISCARDED = os.path.join(".sweep", "discarded")
 LOCKS = os.path.join(".sweep", "locks")
 
@@ -211,21 +210,22 @@ def resolve(args):
 # ---------------------------------------------------------------- one run
 
 def cpu_count():
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
+    """The cores this process may use (affinity and cgroup quota: `tonic_trl.threads`)."""
+    from tonic_trl.threads import usable_cores
+    return usable_cores()
 
 
 def train_arguments(spec, resume):
     """The `python -m tonic_trl.train` arguments of a run (after the interpreter)."""
+    threads = [] if spec["threads"] is None else ["--threads", str(spec["threads"])]
     if resume:
-        return ["-m", "tonic_trl.train", "--path", spec["rel"], "--checkpoint", "last"]
+        return ["-m", "tonic_trl.train", "--path", spec["rel"], "--checkpoint", "last", *threads]
     arguments = ["-m", "tonic_trl.train", "--agent", spec["agent"], "--environment", spec["environment"],
                  "--trainer", spec["trainer"], "--seed", str(spec["seed"]), "--name", spec["name"],
                  "--environment_name", spec["environment_name"]]
     if spec["header"]:
         arguments += ["--header", spec["header"]]
+    arguments += threads
     if (spec["parallel"], spec["sequential"]) != (1, 1):
         arguments += ["--parallel", str(spec["parallel"]), "--sequential", str(spec["sequential"])]
     if spec.get("wandb"):  # a resume continues the run's W&B run by itself
@@ -423,8 +423,7 @@ def _execute_locked(spec, registry, result, started, waited):
         notes.append(f"resuming from step {available_steps(path)[-1]}")  # train drops log rows past it
     if waited > 1:
         notes.append(f"after waiting {waited:.0f} s for another sweep's run of it")
-    threads = str(spec["threads"])
-    environment = dict(os.environ, **{variable: threads for variable in THREAD_VARIABLES})
+    environment = dict(os.environ)
     # The train process dies with this one (a lost Ray worker): its retry then resumes from
     # the last checkpoint instead of racing an orphan for the run folder.
     from tonic_trl.train import PARENT_VARIABLE
@@ -435,7 +434,7 @@ def _execute_locked(spec, registry, result, started, waited):
         log.write(f"==== {datetime.datetime.now().isoformat(timespec='seconds')} on {result['node']} "
                   f"(sweep process {os.getpid()}), "
                   f"{action}{': ' + '; '.join(notes) if notes else ''}\n==== cd {shlex.quote(root)} && "
-                  f"{' '.join(f'{v}={threads}' for v in THREAD_VARIABLES)} {shlex.join(command)}\n")
+                  f"{shlex.join(command)}\n")
         log.flush()
         lock = registry.lock if registry is not None else contextlib.nullcontext()
         with lock:
@@ -668,9 +667,9 @@ def parser():
     add("--sequential", type=int, default=1, help="passed to train")
     add("--root", default=".", help="folder of the run folders (default: the current folder)")
     add("--backend", choices=("local", "ray"), default="local")
-    add("--workers", type=int, help="local runs at a time (default: the number of cores)")
-    add("--threads", type=int, help="torch threads per run (default: cores // workers locally, "
-        "--cpus-per-run on Ray)")
+    add("--workers", type=int, help="local runs at a time (default: the usable cores // --parallel)")
+    add("--threads", type=int, help="torch threads per run, passed to train (default: train's own rule, "
+        "tonic_trl/threads.py, locally; --cpus-per-run on Ray)")
     add("--address", help="Ray cluster: HOST:PORT, ray://HOST:PORT or auto (default: auto)")
     add("--cpus-per-run", type=int, help="Ray CPUs reserved per run (default: --parallel)")
     add("--wandb", nargs="?", const="online", choices=("online", "offline"),
@@ -702,9 +701,10 @@ def plan(args):
     if args.backend == "ray":
         workers, cpus = None, args.cpus_per_run or args.parallel
         threads = args.threads or cpus
-    else:
-        workers, cpus = args.workers or cores, None
-        threads = args.threads or max(1, cores // workers)
+    else:  # None: each train applies tonic_trl.threads' rule itself
+        from tonic_trl.threads import default_runs
+        workers, cpus = args.workers or default_runs(cores, args.parallel), None
+        threads = args.threads
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     specs = []
     for env_name, env in envs:
@@ -726,8 +726,16 @@ def plan(args):
 
 
 def command_line(spec, resume):
-    threads = " ".join(f"{variable}={spec['threads']}" for variable in THREAD_VARIABLES)
-    return f"cd {shlex.quote(spec['root'])} && {threads} {shlex.join([sys.executable, *train_arguments(spec, resume)])}"
+    return f"cd {shlex.quote(spec['root'])} && {shlex.join([sys.executable, *train_arguments(spec, resume)])}"
+
+
+def local_threads(threads, parallel):
+    """What the summary line says of a local run's torch threads."""
+    if threads is not None:
+        return f"{threads} thread(s) (--threads)"
+    from tonic_trl.threads import default_threads
+    return (f"{default_threads(cpu_count(), parallel, 'cpu')} thread(s) (the default for {cpu_count()} "
+            f"usable core(s): tonic_trl/threads.py)")
 
 
 def main(argv=None):
@@ -765,7 +773,7 @@ def main(argv=None):
         return BAD_INPUT
     counts = {action: sum(state[0] == action for state in states) for action in ("done", "resume", "restart", "new")}
     where = (f"Ray at {args.address or 'auto'}, {cpus} CPU(s) and {threads} thread(s) per run" if ray
-             else f"{min(workers, max(len(todo), 1))} worker(s) of {threads} thread(s)")
+             else f"{min(workers, max(len(todo), 1))} worker(s) of {local_threads(threads, args.parallel)}")
     print(f"Sweep of {len(agents)} agent(s) x {len(envs)} env(s) x {len(seeds)} seed(s) = {len(specs)} runs "
           f"in {specs[0]['root']}: {counts['done']} complete, {counts['resume']} to resume, "
           f"{counts['restart']} to restart, {counts['new']} new; {where}", file=sys.stderr, flush=True)

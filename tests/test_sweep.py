@@ -164,9 +164,10 @@ def test_a_failed_run_gives_exit_1_and_is_listed(tmp_path, capsys, monkeypatch):
     (row,) = [line.split() for line in out.splitlines() if line.startswith("Pendulum-v1")]
     assert row == ["Pendulum-v1", "NaNLoss", "0/1", "-"]
     assert "Traceback" not in err and "non-finite" in (path / "sweep.log").read_text()
-    # Each of the 2 workers gets cores // 2 torch threads, through OMP_NUM_THREADS.
+    assert "1 worker(s) of 1 thread(s) (the default for" in err  # the summary line says what it chose
+    # Without --threads, each run takes train's default: one thread.
     (threads,) = glob.glob("threads-*.txt", root_dir=root)
-    assert int((root / threads).read_text()) == max(1, sweep.cpu_count() // 2)
+    assert int((root / threads).read_text()) == 1
 
 
 @pytest.mark.parametrize("entry", [["-m", "benchmark.sweep"], [os.path.join("benchmark", "sweep.py")]])
@@ -187,17 +188,15 @@ def test_dry_run_prints_the_exact_commands_and_runs_nothing(tmp_path, capsys):
     assert code == 0 and not err
     lines = out.splitlines()
     assert len(lines) == 12
-    threads = sweep.cpu_count()
     assert lines[0] == (
-        f"cd {root} && OMP_NUM_THREADS={threads} MKL_NUM_THREADS={threads} {sys.executable} -m tonic_trl.train "
+        f"cd {root} && {sys.executable} -m tonic_trl.train "
         "--agent 'tonic_trl.agents.NormalRandom()' --environment 'tonic_trl.envs.Gym(\"Pendulum-v1\")' "
         f"--trainer '{TRAINER}' --seed 0 --name NormalRandom --environment_name Pendulum-v1")
     runs = set()
     for line in lines:
         words = shlex.split(line.split(" && ", 1)[1])
-        flags = dict(zip(words[5::2], words[6::2]))
-        assert words[:5] == [f"OMP_NUM_THREADS={threads}", f"MKL_NUM_THREADS={threads}", sys.executable,
-                             "-m", "tonic_trl.train"]
+        flags = dict(zip(words[3::2], words[4::2]))
+        assert words[:3] == [sys.executable, "-m", "tonic_trl.train"] and "--threads" not in flags
         assert flags["--trainer"] == TRAINER
         runs.add((flags["--name"], flags["--agent"], flags["--environment_name"], flags["--environment"],
                   flags["--seed"]))
