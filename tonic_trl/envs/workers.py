@@ -175,6 +175,8 @@ def _serve(connection, payload):
     # Ctrl+C on a terminal reaches every process of the group: the main process decides (the
     # trainer saves a checkpoint, which reads the envs' states from here, then closes them).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from tonic_trl.threads import for_worker
+    for_worker()
     make_env, count = cloudpickle.loads(payload)
     workers = Workers([make_env() for _ in range(count)])
     while True:
