@@ -317,18 +317,24 @@ class Registry:
         with self.lock:
             self.stopping = True
             processes = list(self.processes)
-        deadline = time.monotonic() + 2  # a Ctrl-C on the terminal reached them already: let them end
-        while time.monotonic() < deadline and any(process.poll() is None for process in processes):
-            time.sleep(0.1)
+        for process in processes:  # all signalled first, so that they save their checkpoints together
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
         for process in processes:
-            _stop(process)
+            _stop(process, signalled=True)
 
 
-def _stop(process):
+STOP_SECONDS = 300  # for a run to finish its batch and write its interrupt checkpoint
+
+
+def _stop(process, signalled=False):
+    """One SIGINT: train finishes its batch, saves a checkpoint there and exits, and the run
+    resumes from it; killed if it has not ended within STOP_SECONDS."""
     if process.poll() is None:
-        process.send_signal(signal.SIGINT)  # train exits cleanly; the run resumes from its last checkpoint
+        if not signalled:
+            process.send_signal(signal.SIGINT)
         try:
-            process.wait(timeout=15)
+            process.wait(timeout=STOP_SECONDS)
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
@@ -441,8 +447,10 @@ def _execute_locked(spec, registry, result, started, waited):
             if registry is not None and registry.stopping:
                 result["reason"] = "interrupted before it started"
                 return result
+            # Its own session: a Ctrl-C on the terminal reaches the sweep alone, which then sends each
+            # run exactly one SIGINT (a second one would stop a run before its interrupt checkpoint).
             process = subprocess.Popen(command, cwd=root, env=environment, stdin=subprocess.DEVNULL,
-                                       stdout=log, stderr=subprocess.STDOUT)
+                                       stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
             if registry is not None:
                 registry.processes.add(process)
         try:

@@ -495,3 +495,40 @@ def test_a_killed_local_sweep_takes_its_trainings_with_it(tmp_path, capsys):
     code, out, err = run(capsys, slow_arguments(root))
     assert code == 0 and "1 to resume" in err, out + err
     assert without_time(read_log(path)) == without_time(read_log(reference_root / SLOW_RUN))
+
+
+SLOW_CHECKPOINT_HEADER = """
+import time, tonic_trl
+class SlowTrainer(tonic_trl.Trainer):
+    def _write_checkpoint(self):
+        time.sleep(3)  # longer than a terminal user waits before a second Ctrl-C
+        return super()._write_checkpoint()
+"""
+
+
+def test_ctrl_c_stops_each_run_at_its_interrupt_checkpoint(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the sweep's process group) reaches the sweep alone, as each
+    run has its own session; the sweep sends each run one SIGINT, so a run whose checkpoint
+    takes a while still saves it where it stopped, rather than being cut short by a second
+    signal."""
+    from tonic_trl.checkpoint import available_steps
+    root = tmp_path / "runs"
+    trainer = "SlowTrainer(steps=100000, epoch_steps=200, save_steps=100000, test_episodes=1, show_progress=False)"
+    flags = ["--header", SLOW_CHECKPOINT_HEADER, "--agents", "NormalRandom", "--environments", PENDULUM,
+             "--seeds", "0", "--trainer", trainer, "--root", str(root)]
+    driver = subprocess.Popen([sys.executable, "-m", "benchmark.sweep", *flags], cwd=ROOT, start_new_session=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    path = root / SLOW_RUN
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not ((path / "log.csv").exists() and len(read_log(path)) >= 1):
+            assert driver.poll() is None, driver.communicate()
+            time.sleep(0.2)
+        os.killpg(driver.pid, signal.SIGINT)
+        out, err = driver.communicate(timeout=300)
+    finally:
+        reap(driver)
+    assert driver.returncode == sweep.INTERRUPTED, out + err
+    steps = available_steps(path)
+    assert steps and 200 <= steps[-1] < 100000, (steps, (path / "sweep.log").read_text())
+    assert "rerun the same command" in err
