@@ -4,6 +4,7 @@ trainer process and every --parallel worker, kept on resume."""
 
 import glob
 import os
+import re
 import subprocess
 import sys
 
@@ -135,6 +136,7 @@ class Readings:
 
 def test_the_sharing_warning_comes_once_and_says_what_to_do(capsys):
     check = threads.SharingCheck(Readings((0.0, 0.0), (3.0, 1.0), (4.0, 9.0), (9.0, 12.0), (20.0, 40.0)))
+    assert check(threads=2, cores=2) is None  # the first reading
     assert check(threads=2, cores=2) is None  # waited a third as long as it ran: not slowed much
     assert check(threads=2, cores=2) is None  # under SHARED_MINIMUM_SECONDS of running: too short to say
     message = check(threads=2, cores=2)  # 3 s waiting beside 5 s running
@@ -143,24 +145,27 @@ def test_the_sharing_warning_comes_once_and_says_what_to_do(capsys):
     assert check(threads=2, cores=2) is None  # once
     assert capsys.readouterr().out.count("Warning: this run waited") == 1
     one = threads.SharingCheck(Readings((0.0, 0.0), (4.0, 4.0)))
+    assert one(threads=1, cores=2) is None
     assert "--threads 1" not in one(threads=1, cores=2)
 
 
 def test_the_trainer_checks_sharing_at_each_epoch(tmp_path, monkeypatch, capsys):
-    """A run slowed by sharing in its second epoch: one warning; a --threads above the usable
-    cores gets one warning naming the count used."""
+    """A run slowed by sharing in its third epoch (the first takes the first reading): one
+    warning; a --threads above the usable cores gets one warning naming the count used."""
     monkeypatch.chdir(tmp_path)
     cores = threads.usable_cores()
     readings = Readings((0.0, 0.0), (10.0, 0.0), *[(10.0 * step, 10.0 * (step - 1)) for step in range(2, 10)])
-    monkeypatch.setattr(threads, "_sharing", threads.SharingCheck(readings))
+    monkeypatch.setattr(threads, "scheduler_seconds", readings)
     code = train_main(["--agent", RANDOM, "--environment", PENDULUM, "--threads", str(cores + 7),
-                       "--trainer", "tonic_trl.Trainer(steps=400, epoch_steps=200, test_episodes=1, "
+                       "--trainer", "tonic_trl.Trainer(steps=800, epoch_steps=200, test_episodes=1, "
                        "show_progress=False)"])
     out, err = capsys.readouterr()
     assert code == 0, err
     assert out.count(f"Warning: --threads {cores + 7} is more than the {cores} core(s)") == 1
     assert out.count("Warning: this run waited for a CPU core 100% as long as it ran") == 1
-    assert len(readings.readings) == 10 - 3  # the check's first reading, then one per epoch
+    tables = [match.start() for match in re.finditer(r"\n  epochs +\d+\n", out)]
+    assert len(tables) == 4 and tables[2] < out.index("Warning: this run waited") < tables[3]  # after epoch 3's
+    assert len(readings.readings) == 10 - 3  # one per epoch until the warning, none after
     assert torch.get_num_threads() == cores
     config = yaml.safe_load(open(tmp_path / "Pendulum-v1" / "UniformRandom" / "0" / "config.yaml"))
     assert config["threads"] == cores + 7 and config["resolved"]["threads"] == cores

@@ -1,11 +1,13 @@
 """How many CPU threads torch uses in a tonic_trl process: the one place of the rule.
 
 The rule (`default_threads`): one intra-op thread for the trainer, on the CPU and beside a
-GPU alike, and one in each `--parallel` env worker process. The default networks are small,
-so a second thread has little to share out when the run has the cores to itself, and as soon
-as other work shares the cores, the threads of every op wait for each other
-(benchmark/results/threads.md measures both). More threads are for `--threads N`, which is
-kept to the cores this process may use (its CPU affinity, lowered by a cgroup CPU quota).
+GPU alike, and one in each `--parallel` env worker process. The default networks are small:
+more threads can speed up a run that has an idle machine to itself, but as soon as other work
+(another run, a test suite) shares the cores, the threads of every op wait for each other and
+the run is several times slower (benchmark/results/threads.md).
+A process can't know whether others will share its cores, so more threads are for
+`--threads N`, which is kept to the cores this process may use (its CPU affinity, lowered by a
+cgroup CPU quota).
 OpenMP threads wait passively (`OMP_WAIT_POLICY=PASSIVE` unless it is set): a waiting thread
 sleeps instead of spinning on a core that another thread or run needs. OpenMP reads it once,
 when torch loads, so `tonic_trl/__init__.py` sets it before anything imports torch.
@@ -15,6 +17,7 @@ This module imports torch only inside its functions, for that reason.
 
 import math
 import os
+import weakref
 
 COUNT_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 WAIT_POLICY_VARIABLE = "OMP_WAIT_POLICY"
@@ -27,9 +30,9 @@ class ThreadsError(ValueError):
 
 def default_threads(cores, workers, device):
     """The trainer's torch thread count when none is asked for, from the cores this process may
-    use, its number of env worker processes and the agent's device ('cpu', 'cuda', ...).
-    One in every case: see the module's docstring; `cores` and `workers` bound what is asked
-    for instead (`choose`)."""
+    use, its number of env worker processes and the agent's device ('cpu', 'cuda', ...): one
+    in every case (the module's docstring says why). `cores` bounds a count asked for (`choose`);
+    `default_runs` counts the workers."""
     if cores < 1 or workers < 1:
         raise ValueError(f"cores and workers must be at least 1, not {cores} and {workers}")
     del device  # a GPU run's CPU work (envs, acting glue) is as small as a CPU run's
@@ -172,7 +175,7 @@ def _v1_quota(folder):
 
 # Sharing, seen from the scheduler.
 SHARED_WAIT = 0.5  # waiting for a core half as long as running: at most 2/3 of the CPU the run wanted
-SHARED_MINIMUM_SECONDS = 2.0  # of running time, so that start-up and short epochs do not count
+SHARED_MINIMUM_SECONDS = 2.0  # of running time in an epoch: shorter ones say too little
 
 
 def scheduler_seconds(task_folder="/proc/self/task"):
@@ -194,24 +197,22 @@ def scheduler_seconds(task_folder="/proc/self/task"):
 
 class SharingCheck:
     """Warns once when, between two calls, this process waited for a core at least
-    SHARED_WAIT of the time it ran: other work shares its cores and slows it down."""
+    SHARED_WAIT of the time it ran: other work shares its cores and slows it down. The
+    first call only takes the first reading."""
 
-    def __init__(self, read=scheduler_seconds, since_start=False):
-        self.read, self.warned = read, False
-        self.last = read()
-        if since_start and self.last is not None:  # the threads' counts start with them
-            self.last = (0.0, 0.0)
+    def __init__(self, read=None):
+        self.read = read or scheduler_seconds
+        self.last, self.warned = None, False
 
     def __call__(self, threads=None, cores=None):
         """Returns the warning given now, else None."""
         if self.warned:
             return None
-        now = self.read()
-        if now is None or self.last is None:
-            self.last = now
-            return None
-        running, waiting = now[0] - self.last[0], now[1] - self.last[1]
+        now, last = self.read(), self.last
         self.last = now
+        if now is None or last is None:
+            return None
+        running, waiting = now[0] - last[0], now[1] - last[1]
         if running < SHARED_MINIMUM_SECONDS or waiting < SHARED_WAIT * running:
             return None
         self.warned = True
@@ -219,8 +220,8 @@ class SharingCheck:
         cores = cores if cores is not None else usable_cores()
         advice = "use --threads 1 and " if threads > 1 else ""
         load = f"load average {os.getloadavg()[0]:.1f} on " if hasattr(os, "getloadavg") else ""
-        message = (f"this run waited for a CPU core {waiting / running:.0%} as long as it ran since the last "
-                   f"check ({load}{cores} usable core(s)): other work shares its cores and slows it; "
+        message = (f"this run waited for a CPU core {waiting / running:.0%} as long as it ran over the last "
+                   f"epoch ({load}{cores} usable core(s)): other work shares its cores and slows it; "
                    f"{advice}run at most {cores} such run(s) at once (benchmark/sweep.py --workers {cores} "
                    f"queues the rest): together they take no longer, and each one less")
         from tonic_trl.logger import Logger
@@ -233,12 +234,11 @@ def _torch_threads():
     return torch.get_num_threads()
 
 
-_sharing = None
+_checks = weakref.WeakKeyDictionary()
 
 
-def check_sharing():
-    """The trainer's call at each epoch's end: `SharingCheck`, once per process."""
-    global _sharing
-    if _sharing is None:
-        _sharing = SharingCheck(since_start=True)
-    return _sharing()
+def check_sharing(trainer):
+    """The trainer's call at each epoch's end: one `SharingCheck` per trainer, from its first epoch."""
+    if trainer not in _checks:
+        _checks[trainer] = SharingCheck()
+    return _checks[trainer]()

@@ -235,7 +235,7 @@ class Trainer:
         self._call_hooks("epoch_end")
         if self.logger is not None:
             self.logger.dump()
-        threads.check_sharing()  # one warning per process when other work slows it
+        threads.check_sharing(self)  # one warning when other work slows the run
         self.steps_in_epoch = 0
         self._epoch_start, self.epoch_seconds = time.monotonic(), 0.0
 
