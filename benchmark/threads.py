@@ -25,6 +25,7 @@ run's wall time, and CPU seconds (user + system, from wait4) per env step.
 import argparse
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -142,6 +143,7 @@ def main(argv=None):
                         help="stop another system's batch at this many times the default's wall time at that K")
     parser.add_argument("--out", help="write the results' Markdown section here")
     parser.add_argument("--sb3-run", nargs=2, type=int, metavar=("STEPS", "SEED"), help=argparse.SUPPRESS)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     if args.sb3_run:
         return sb3_run(*args.sb3_run)
@@ -168,7 +170,7 @@ def main(argv=None):
             rows.append(row)
             print(line(row), flush=True)
     loads.append(os.getloadavg())
-    text = report(rows, args, cores, default, loads, time.monotonic() - began)
+    text = report(rows, args, argv, cores, default, loads, time.monotonic() - began)
     print(text)
     if args.out:
         with open(args.out, "w") as file:
@@ -186,7 +188,7 @@ def line(row):
             f"{1000 * row['cpu_per_step']:.2f} | {row['load']:.1f} |")
 
 
-def report(rows, args, cores, default, loads, seconds):
+def report(rows, args, argv, cores, default, loads, seconds):
     found = {(row["system"], row["copies"]): row for row in rows}
     same = f"threads-{default}"
     if not any(row["system"] == same for row in rows):  # the default's configuration is that fixed count's
@@ -205,8 +207,7 @@ def report(rows, args, cores, default, loads, seconds):
 
     lines = [f"## {time.strftime('%Y-%m-%d')}, commit {commit()}: {args.steps}-step TD3 Pendulum-v1, "
              f"K = {', '.join(map(str, args.copies))} copies at once", "",
-             f"    python benchmark/threads.py --steps {args.steps} --copies {' '.join(map(str, args.copies))}"
-             + (f" --out {args.out}" if args.out else ""), "",
+             f"    python benchmark/threads.py {shlex.join(argv)}", "",
              f"Machine: {machine()}, {cores} usable; {versions()}. Load average (1, 5, 15 min) "
              f"{'/'.join(f'{value:.1f}' for value in loads[0])} at the start and "
              f"{'/'.join(f'{value:.1f}' for value in loads[-1])} at the end, {seconds / 60:.0f} min in all; "
