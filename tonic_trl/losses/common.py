@@ -269,6 +269,19 @@ def reduce_critics(values, reduction):
     return values.sum() if reduction == "sum" else values.sum(0)
 
 
+@dataclass
+class TransitionKeys:
+    """The batch entries an off-policy loss reads itself, by TorchRL's names (`set_keys`)."""
+    action: NestedKey = "action"
+    reward: NestedKey = "reward"
+    discount: NestedKey = "discount"
+    terminated: NestedKey = "terminated"
+    done: NestedKey = "done"  # TorchRL's; not read (a truncation bootstraps)
+    steps_to_next_obs: NestedKey = "steps_to_next_obs"
+    priority: NestedKey = "td_error"
+    priority_weight: NestedKey = "priority_weight"
+
+
 class ActorCriticLoss(LossModule):
     """The protocol of every loss an agent steps: `critic_loss(td)` and `actor_loss(td)` each
     return a dict of loss_* entries and metrics, which the agent steps in its own order

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import torch
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import OffPolicyLoss, action_bounds, distance, reduce_batch, register_action_bounds
+from tonic_trl.losses.common import (OffPolicyLoss, TransitionKeys, action_bounds, distance, reduce_batch,
+                                    register_action_bounds)
 
 
 class DDPGLoss(OffPolicyLoss):
@@ -35,16 +36,8 @@ class DDPGLoss(OffPolicyLoss):
     `reduction`, `priority_key`, `use_prioritized_weights`."""
 
     @dataclass
-    class _AcceptedKeys:
-        action: NestedKey = "action"
+    class _AcceptedKeys(TransitionKeys):
         state_action_value: NestedKey = "state_action_value"
-        reward: NestedKey = "reward"
-        discount: NestedKey = "discount"
-        terminated: NestedKey = "terminated"
-        done: NestedKey = "done"  # TorchRL's; not read (a truncation bootstraps)
-        steps_to_next_obs: NestedKey = "steps_to_next_obs"
-        priority: NestedKey = "td_error"
-        priority_weight: NestedKey = "priority_weight"
 
     default_keys = _AcceptedKeys
 

@@ -20,7 +20,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import OffPolicyLoss, distance, entry
+from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance, entry
 from tonic_trl.models.q_values import value_bins
 
 _ACTION_SPACES = (None, "one_hot", "one-hot", "categorical")
@@ -53,16 +53,8 @@ class DQNLoss(OffPolicyLoss):
     `double_dqn` (our `double`), `delay_value` (a target network), and `OffPolicyLoss`'s."""
 
     @dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(TransitionKeys):
         action_value: NestedKey = "action_value"  # Q(s, .) over every action
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        discount: NestedKey = "discount"
-        terminated: NestedKey = "terminated"
-        done: NestedKey = "done"  # TorchRL's; not read (a truncation bootstraps)
-        steps_to_next_obs: NestedKey = "steps_to_next_obs"
-        priority: NestedKey = "td_error"
-        priority_weight: NestedKey = "priority_weight"
         value: NestedKey = "chosen_action_value"  # TorchRL's: not read or written
         advantage: NestedKey = "advantage"  # TorchRL's: not read or written
         value_target: NestedKey = "value_target"  # TorchRL's: not read or written
