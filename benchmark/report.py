@@ -56,7 +56,11 @@ def interop_page():
              "Score: the mean return of 5 deterministic test episodes on a separate env (seed + 1000).",
              "The logs are in `benchmark/data/<env>/interop-<LOSS>/<seed>/`; this page is written from",
              "them by `python -m benchmark.report interop --write`.", "",
-             "    nice -n 19 python -m benchmark.interop --loss {sac,td4,mpo,ppo} --seed {0,1,2}", ""]
+             "    nice -n 19 python -m benchmark.interop --loss {sac,td4,mpo,ppo} --seed {0,1,2}", "",
+             "A row's commit is the code that ran (one torch thread, `nice -n 19`, on a shared 2-core AMD",
+             "EPYC guest). The losses' arithmetic on these flat batches is unchanged since b59d80f, but for",
+             "one detail: SACLoss now scores TorchRL's TanhNormal's latent draw (`rsample_and_log_prob`),",
+             "as TorchRL does, about 5e-7 from `log_prob(a)`.", ""]
     for row in INTEROP:
         lines += interop_section(*row)
     return "\n".join(lines).rstrip() + "\n"
