@@ -359,7 +359,8 @@ def test_smoke_runs_through_train_main(in_tmp_path, agent, flags):
     rows = read_log(os.path.join("Pendulum-v1", name, "0"))
     keys = {"actor/loss", "critic/loss", *(("critic/q1", "critic/q2") if agent in ("TD3", "TD4") else ("critic/q",))}
     assert keys <= set(rows[-1]) and all(np.isfinite(float(rows[-1][key])) for key in keys)
-    assert float(rows[-1]["train/steps"]) == (300 if flags else 500)  # batches of 100 steps with 2 workers
+    # Batches of 100 steps with 2 workers: an epoch ends at 300; the final partial epoch is logged at 500.
+    assert [float(row["train/steps"]) for row in rows] == ([300, 500] if flags else [250, 500])
 
 
 def test_control_suite_smoke_run(in_tmp_path):

@@ -63,7 +63,7 @@ def test_sweep_runs_skips_recomputes_and_resumes(tmp_path, capsys):
     assert config["resolved"]["trainer"] == TRAINER and config["resolved"]["seed"] == 0
     log = (root / RUNS[0] / "sweep.log").read_text()
     assert f"(sweep process {os.getpid()})" in log and "==== exit 0" in log
-    assert "OMP_NUM_THREADS=" in log
+    assert "-m tonic_trl.train" in log and "--threads" not in log  # the thread rule is train's own
     # The final table: one line per agent x env with 2 finished seeds and a score.
     lines = {line.split()[0]: line for line in out.splitlines()[1:]}
     assert set(lines) == {"Pendulum-v1", "MountainCarContinuous-v0"}
