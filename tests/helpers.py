@@ -1,5 +1,6 @@
 """Helpers shared by the test modules, imported there as `from helpers import ...`."""
 
+import contextlib
 import csv
 import os
 import sys
@@ -47,6 +48,22 @@ def assert_same(a, b, where="state"):
         assert np.array_equal(a, b), f"{where}: arrays differ"
     else:
         assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+@contextlib.contextmanager
+def in_folder(folder):
+    """Runs the body in `folder` (for a module fixture's run, which has no monkeypatch): the CWD
+    and RUN_PATH_VARIABLE, which train() sets, are restored afterwards."""
+    previous, variable = os.getcwd(), os.environ.get(RUN_PATH_VARIABLE)
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        os.chdir(previous)
+        if variable is None:
+            os.environ.pop(RUN_PATH_VARIABLE, None)
+        else:
+            os.environ[RUN_PATH_VARIABLE] = variable
 
 
 @pytest.fixture

@@ -23,11 +23,10 @@ import time
 import pytest
 
 from tonic_trl import checkpoint
-from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.logger import QUIET_VARIABLE
 from tonic_trl.train import main
 
-from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+from helpers import assert_same, in_folder, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1', max_episode_steps=50)"
 TD3 = ("tonic_trl.agents.TD3(replay=tonic_trl.replays.Buffer(size=10000, batch_iterations=2, batch_size=16, "
@@ -76,16 +75,8 @@ def assert_same_runs(full, part):
 def uninterrupted(tmp_path_factory):
     """The reference: the same run, never interrupted."""
     root = tmp_path_factory.mktemp("uninterrupted")
-    previous, variable = os.getcwd(), os.environ.get(RUN_PATH_VARIABLE)
-    os.chdir(root)
-    try:
+    with in_folder(root):
         assert main(flags("full")) == 0
-    finally:
-        os.chdir(previous)
-        if variable is None:
-            os.environ.pop(RUN_PATH_VARIABLE, None)
-        else:
-            os.environ[RUN_PATH_VARIABLE] = variable
     rows = read_log(root / run_path("full"))
     assert [float(row["train/steps"]) for row in rows] == [EPOCH, STEPS]
     return root / run_path("full")

@@ -26,7 +26,7 @@ from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 from tonic_trl.train import main, train
 from tonic_trl.trainer import Trainer, TrainingError
 
-from helpers import TIME_COLUMNS, assert_same, read_log, read_log_with_header, without_time
+from helpers import TIME_COLUMNS, assert_same, in_folder, read_log, read_log_with_header, without_time
 
 PENDULUM = "tonic_trl.envs.Gym('Pendulum-v1')"
 CARTPOLE = "tonic_trl.envs.ControlSuite('cartpole-balance')"
@@ -105,16 +105,8 @@ def in_tmp_path(tmp_path, monkeypatch):
 def finished_run(tmp_path_factory):
     """A finished 2000-step NormalRandom Pendulum run (checkpoints 1000 and 2000), to copy from."""
     root = tmp_path_factory.mktemp("finished")
-    previous, variable = os.getcwd(), os.environ.get(RUN_PATH_VARIABLE)
-    os.chdir(root)
-    try:
+    with in_folder(root):
         assert main(argv()) == 0
-    finally:
-        os.chdir(previous)
-        if variable is None:
-            os.environ.pop(RUN_PATH_VARIABLE, None)
-        else:
-            os.environ[RUN_PATH_VARIABLE] = variable
     return root / "Pendulum-v1" / "NormalRandom" / "0"
 
 
