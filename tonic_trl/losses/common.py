@@ -288,6 +288,10 @@ class ActorCriticLoss(LossModule):
     (`optimizers.step`); TorchRL's `forward(td)` returns both in one TensorDict, the metrics
     detached (summable: the actor loss gets no critic-weight gradients)."""
 
+    def batch_entry(self, tensordict, key):
+        """The batch's `key` entry; a KeyError naming the key and this loss where it has none."""
+        return entry(tensordict, key, type(self).__name__)
+
     def critic_loss(self, tensordict):
         raise NotImplementedError
 
@@ -413,7 +417,7 @@ class OffPolicyLoss(ActorCriticLoss):
         keys = self.tensor_keys
         discount = tensordict.get(("next", keys.discount), None)
         if discount is None:
-            nonterminal = (~entry(tensordict, ("next", keys.terminated), type(self).__name__)).to(torch.float32)
+            nonterminal = (~self.batch_entry(tensordict, ("next", keys.terminated))).to(torch.float32)
             steps = tensordict.get(keys.steps_to_next_obs, None)
             if steps is None:
                 discount = self.gamma * nonterminal
@@ -431,10 +435,10 @@ class OffPolicyLoss(ActorCriticLoss):
                           "gives Tonic's n-step targets", stacklevel=3)
 
     def reward(self, tensordict):
-        return entry(tensordict, ("next", self.tensor_keys.reward), type(self).__name__)[..., 0]
+        return self.batch_entry(tensordict, ("next", self.tensor_keys.reward))[..., 0]
 
     def next_state(self, tensordict):
-        return entry(tensordict, "next", type(self).__name__)
+        return self.batch_entry(tensordict, "next")
 
     def reduce(self, losses, td_errors, tensordict):
         """The critic loss from per-critic, per-sample losses [N, *batch]: each sample weighted
@@ -652,7 +656,8 @@ class OnPolicyLoss(ActorCriticLoss):
 
     def critic_loss(self, tensordict):
         values, key = self.values(tensordict), self.tensor_keys.value_target
-        loss = value_regression(values, shaped(tensordict[key], values.shape, key), self._distance, self.reduction)
+        returns = shaped(self.batch_entry(tensordict, key), values.shape, key)
+        loss = value_regression(values, returns, self._distance, self.reduction)
         return {"loss_critic": loss if self.critic_coeff == 1 else self.critic_coeff * loss,
                 "v": values.detach().mean()}
 
@@ -663,20 +668,21 @@ class OnPolicyLoss(ActorCriticLoss):
         policy pi_old: log pi_old(a|s), one per sample. Returns pi_old(. | s)."""
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
-        tensordict.set(keys.sample_log_prob, log_prob(policy, tensordict[keys.action]))
+        tensordict.set(keys.sample_log_prob, log_prob(policy, self.batch_entry(tensordict, keys.action)))
         return policy
 
     def log_probs(self, tensordict):
         """(pi(. | s), log pi(a|s), log pi_old(a|s)), the log-probs one per sample."""
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
-        new = log_prob(policy, tensordict[keys.action])
-        return policy, new, shaped(tensordict[keys.sample_log_prob], new.shape, keys.sample_log_prob, summed=True)
+        new = log_prob(policy, self.batch_entry(tensordict, keys.action))
+        old = shaped(self.batch_entry(tensordict, keys.sample_log_prob), new.shape, keys.sample_log_prob, summed=True)
+        return policy, new, old
 
     def advantages(self, tensordict, shape):
         """A, one per sample (`shape`), standardized with `normalize_advantage`."""
         key = self.tensor_keys.advantage
-        advantage = shaped(tensordict[key], shape, key)
+        advantage = shaped(self.batch_entry(tensordict, key), shape, key)
         return standardized(advantage) if self.normalize_advantage else advantage
 
     def with_entropy_bonus(self, objective, policy):

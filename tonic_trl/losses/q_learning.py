@@ -20,7 +20,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance, entry
+from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance
 from tonic_trl.models.q_values import value_bins
 
 _ACTION_SPACES = (None, "one_hot", "one-hot", "categorical")
@@ -120,7 +120,7 @@ class DQNLoss(OffPolicyLoss):
         with torch.no_grad():
             targets = self.target_values(tensordict)
         values = self.values(tensordict)
-        values = chosen_values(values, self.indices(entry(tensordict, self.tensor_keys.action, type(self).__name__),
+        values = chosen_values(values, self.indices(self.batch_entry(tensordict, self.tensor_keys.action),
                                                     values))
         errors = values - targets
         loss = self.reduce(distance(errors, self.loss_function)[None], lambda: errors.abs()[None], tensordict)

@@ -94,10 +94,11 @@ class TRPOLoss(OnPolicyLoss):
         keys = self.tensor_keys
         policy = distribution(self.actor_network, tensordict)
         if categorical(policy):
-            old = torch.distributions.Categorical(logits=tensordict[keys.logits], validate_args=False)
+            old = torch.distributions.Categorical(logits=self.batch_entry(tensordict, keys.logits), validate_args=False)
             return categorical_kl(policy, old).mean()
         new = gaussian(policy)
-        old = torch.distributions.Normal(tensordict[keys.loc], tensordict[keys.scale], validate_args=False)
+        loc, scale = self.batch_entry(tensordict, keys.loc), self.batch_entry(tensordict, keys.scale)
+        old = torch.distributions.Normal(loc, scale, validate_args=False)
         kl = torch.distributions.kl_divergence(new, old)
         return kl.mean() if self.kl_reduction == "mean" else kl.sum(-1).mean()
 
