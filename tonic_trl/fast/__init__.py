@@ -1,0 +1,42 @@
+"""The fast layer: every speed trick that bypasses a public torch, TorchRL or TensorDict API,
+or that flattens a forward, lives in this package and is applied from here.
+
+With the layer off, tonic_trl is the readable reference: stock TorchRL and torch (module
+calls, `TensorDictModule` forwards, `Collector.rollout`, `torch.optim.Adam(fused=True)`,
+TensorDict's public API). With it on (the default), the same runs give the same numbers
+faster; `tests/` proves each trick equal to the reference, and CI runs the identity logs
+both ways. Each trick stays only while `benchmark/` shows it gains at least 3% end to end.
+
+The switch: the environment variable `TONIC_TRL_FAST=0` (read at import), or
+`tonic_trl.fast.enabled(False)`, which sets it for the process and also works as a
+`with` block that restores the previous setting. The layer is consulted when objects are
+built (a collector, an agent's update, an optimizer), so switch it before building them.
+"""
+
+import os
+
+_OFF = ("0", "false", "off", "no")
+_state = {"enabled": os.environ.get("TONIC_TRL_FAST", "1").strip().lower() not in _OFF}
+
+
+def is_enabled():
+    """Whether the fast layer is on."""
+    return _state["enabled"]
+
+
+class enabled:  # noqa: N801 (used like torch.set_grad_enabled: a call and a context manager)
+    """`enabled(flag)` turns the fast layer on or off now; `with enabled(flag):` does so for
+    the block and then restores the previous setting."""
+
+    def __init__(self, flag):
+        if not isinstance(flag, bool):
+            raise TypeError(f"tonic_trl.fast.enabled takes True or False, not {flag!r}")
+        self.previous = _state["enabled"]
+        _state["enabled"] = flag
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        _state["enabled"] = self.previous
+        return False
