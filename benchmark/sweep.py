@@ -218,8 +218,9 @@ def cpu_count():
 def train_arguments(spec, resume):
     """The `python -m tonic_trl.train` arguments of a run (after the interpreter)."""
     threads = [] if spec["threads"] is None else ["--threads", str(spec["threads"])]
-    if resume:
-        return ["-m", "tonic_trl.train", "--path", spec["rel"], "--checkpoint", "last", *threads]
+    if resume:  # the run keeps the count it used, unless --threads asks for one
+        asked = [] if spec.get("threads_asked") is None else ["--threads", str(spec["threads_asked"])]
+        return ["-m", "tonic_trl.train", "--path", spec["rel"], "--checkpoint", "last", *asked]
     arguments = ["-m", "tonic_trl.train", "--agent", spec["agent"], "--environment", spec["environment"],
                  "--trainer", spec["trainer"], "--seed", str(spec["seed"]), "--name", spec["name"],
                  "--environment_name", spec["environment_name"]]
@@ -709,10 +710,13 @@ def plan(args):
     if args.backend == "ray":
         workers, cpus = None, args.cpus_per_run or args.parallel
         threads = args.threads or cpus
-    else:  # None: each train applies tonic_trl.threads' rule itself
+    else:  # the rule's one thread for runs that share the cores; a run alone applies the rule itself
         from tonic_trl.threads import default_runs
         workers, cpus = args.workers or default_runs(cores, args.parallel), None
         threads = args.threads
+    at_once = 1 if workers is None else min(workers, len(seeds) * len(agents) * len(envs))
+    if threads is None and args.backend != "ray" and at_once > 1:
+        threads = 1
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     specs = []
     for env_name, env in envs:
@@ -722,7 +726,7 @@ def plan(args):
                               "agent": agent, "environment": env, "trainer": args.trainer,
                               "header": args.header, "parallel": args.parallel, "sequential": args.sequential,
                               "seed": seed, "name": agent_name, "environment_name": env_name,
-                              "max_steps": max_steps, "threads": threads, "stamp": stamp,
+                              "max_steps": max_steps, "threads": threads, "threads_asked": args.threads, "stamp": stamp,
                               "wandb": args.wandb, "wandb_project": args.wandb_project,
                               "wandb_entity": args.wandb_entity})
     states = [state_of(spec) for spec in specs]
@@ -737,13 +741,16 @@ def command_line(spec, resume):
     return f"cd {shlex.quote(spec['root'])} && {shlex.join([sys.executable, *train_arguments(spec, resume)])}"
 
 
-def local_threads(threads, parallel):
+def local_threads(threads, requested, parallel):
     """What the summary line says of a local run's torch threads."""
-    if threads is not None:
+    if requested is not None:
         return f"{threads} thread(s) (--threads)"
-    from tonic_trl.threads import default_threads
-    return (f"{default_threads(cpu_count(), parallel, 'cpu')} thread(s) (the default for {cpu_count()} "
-            f"usable core(s): tonic_trl/threads.py)")
+    if threads is not None:
+        return f"{threads} thread(s) (tonic_trl/threads.py's rule for runs that share the cores)"
+    from tonic_trl.threads import ALONE_THREADS, default_threads
+    alone = default_threads(cpu_count(), parallel, "cpu", 0)
+    return (f"{alone} thread(s) if the machine is otherwise idle at the run's start, else 1 "
+            f"(tonic_trl/threads.py's rule, {cpu_count()} usable core(s), at most {ALONE_THREADS})")
 
 
 def main(argv=None):
@@ -781,7 +788,7 @@ def main(argv=None):
         return BAD_INPUT
     counts = {action: sum(state[0] == action for state in states) for action in ("done", "resume", "restart", "new")}
     where = (f"Ray at {args.address or 'auto'}, {cpus} CPU(s) and {threads} thread(s) per run" if ray
-             else f"{min(workers, max(len(todo), 1))} worker(s) of {local_threads(threads, args.parallel)}")
+             else f"{min(workers, max(len(todo), 1))} worker(s) of {local_threads(threads, args.threads, args.parallel)}")
     print(f"Sweep of {len(agents)} agent(s) x {len(envs)} env(s) x {len(seeds)} seed(s) = {len(specs)} runs "
           f"in {specs[0]['root']}: {counts['done']} complete, {counts['resume']} to resume, "
           f"{counts['restart']} to restart, {counts['new']} new; {where}", file=sys.stderr, flush=True)

@@ -5,13 +5,15 @@
 The job is the README's: TD3 on Pendulum-v1 with 1,000 uniform-random warm-up steps before
 the first update, here for `--steps` env steps (one epoch, its 5 test episodes and one
 checkpoint at the end, as in the README's trainer). Systems, each at its own thread defaults:
-- default: `python -m tonic_trl.train`, no thread flag (tonic_trl/threads.py's rule);
+- default: `python -m tonic_trl.train`, no thread flag (tonic_trl/threads.py's rule: 2 threads for
+  a run alone at its start, else 1; the copies of a batch see each other);
 - threads-N: the same with `--threads N`, for every N from 1 to the usable cores;
 - sb3: Stable-Baselines3's TD3 at its defaults (batch 256, [400, 300] networks, an update
   per env step, torch's own thread count), `learning_starts=1000`; no test episodes;
 - tonic: the original Tonic v0.3's TD3 through benchmark/peers/tonic_v03.py, the same
   replay and exploration settings as tonic_trl's run, torch's own thread count.
-For each K in `--copies`, the systems take turns, the default first; the K copies (seeds
+Each system first runs once, untimed, for a few steps, so that no batch pays for a cold
+disk cache or Python's first bytecode compilation. For each K in `--copies`, the systems take turns, the default first; the K copies (seeds
 0..K-1) start together in fresh processes and the next batch starts when all have ended. To
 bound the time on a busy machine, another system's batch is stopped at `--cap` times the
 default's batch wall time at that K (or at `--timeout`): its throughput is then reported as
@@ -142,6 +144,7 @@ def main(argv=None):
     parser.add_argument("--cap", type=float, default=1.6,
                         help="stop another system's batch at this many times the default's wall time at that K")
     parser.add_argument("--out", help="write the results' Markdown section here")
+    parser.add_argument("--no-warmup", action="store_true", help="skip each system's untimed first run")
     parser.add_argument("--sb3-run", nargs=2, type=int, metavar=("STEPS", "SEED"), help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
@@ -151,6 +154,9 @@ def main(argv=None):
     systems = args.systems or ["default", *(f"threads-{n}" for n in range(1, cores + 1)), "sb3", "tonic"]
     rows, began = [], time.monotonic()
     loads = [os.getloadavg()]
+    if not args.no_warmup:
+        for system in systems:
+            batch(system, 1, WARMUP // 10, os.path.join(args.root, f"warmup-{system}"), args.tonic, args.timeout)
     for copies in args.copies:
         timeout = args.timeout
         for system in systems:
@@ -167,6 +173,9 @@ def main(argv=None):
                    "cpu_per_step": cpu / (copies * args.steps) if done else None}
             if system == "default" and done:
                 timeout = min(args.timeout, args.cap * wall)
+            if system == "default":  # the rule's choice, per run
+                row["threads"] = [run_threads(os.path.join(args.root, f"{system}-{copies}", str(seed)))
+                                  for seed in range(copies)]
             rows.append(row)
             print(line(row), flush=True)
     loads.append(os.getloadavg())
@@ -178,8 +187,19 @@ def main(argv=None):
     return 0
 
 
+def run_threads(folder):
+    """The torch thread count a tonic_trl run in `folder` recorded, or "?"."""
+    import glob
+    import yaml
+    for path in glob.glob(os.path.join(folder, "*", "*", "*", "config.yaml")):
+        return yaml.safe_load(open(path))["resolved"].get("threads", "?")
+    return "?"
+
+
 def line(row):
     runs = ", ".join("stopped" if wall is None else f"{wall:.0f}" for wall in row["runs"])
+    if row.get("threads"):
+        runs += f" ({'/'.join(map(str, row['threads']))} thread(s))"
     if row["failed"]:
         return f"| {row['copies']} | {row['system']} | failed (exit {row['failed']}) | {runs} | | {row['load']:.1f} |"
     if row["steps_per_second"] is None:
@@ -190,9 +210,6 @@ def line(row):
 
 def report(rows, args, argv, cores, default, loads, seconds):
     found = {(row["system"], row["copies"]): row for row in rows}
-    same = f"threads-{default}"
-    if not any(row["system"] == same for row in rows):  # the default's configuration is that fixed count's
-        found.update({(same, row["copies"]): row for row in rows if row["system"] == "default"})
 
     def speed(system, copies):
         """(steps/s, True) measured, (bound, False) for a stopped batch, or (None, True)."""
@@ -212,8 +229,8 @@ def report(rows, args, argv, cores, default, loads, seconds):
              f"{'/'.join(f'{value:.1f}' for value in loads[0])} at the start and "
              f"{'/'.join(f'{value:.1f}' for value in loads[-1])} at the end, {seconds / 60:.0f} min in all; "
              "each row's load is the 1-minute average as its batch started. The default rule gives "
-             f"{default} thread(s) here" + ("" if any(row["system"] == same for row in rows) else
-                                            f", so the default's rows are also {same}'s") + ".", "",
+             f"{default} thread(s) to a run alone at its start here, else 1; each run's count is in its "
+             "config.yaml.", "",
              "| K | system | total env steps/s | each run's wall (s) | CPU ms per env step | load |",
              "|---|---|---|---|---|---|", *map(line, rows), ""]
     fixed = sorted({system for system, _ in found if system.startswith("threads-")})

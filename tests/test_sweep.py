@@ -17,6 +17,8 @@ import sys
 import tempfile
 import time
 
+import yaml
+
 import pytest
 import yaml
 
@@ -63,7 +65,8 @@ def test_sweep_runs_skips_recomputes_and_resumes(tmp_path, capsys):
     assert config["resolved"]["trainer"] == TRAINER and config["resolved"]["seed"] == 0
     log = (root / RUNS[0] / "sweep.log").read_text()
     assert f"(sweep process {os.getpid()})" in log and "==== exit 0" in log
-    assert "-m tonic_trl.train" in log and "--threads" not in log  # the thread rule is train's own
+    # Two runs at once share the cores: the rule's one thread each, passed by the sweep.
+    assert "-m tonic_trl.train" in log and "--threads 1" in log
     # The final table: one line per agent x env with 2 finished seeds and a score.
     lines = {line.split()[0]: line for line in out.splitlines()[1:]}
     assert set(lines) == {"Pendulum-v1", "MountainCarContinuous-v0"}
@@ -164,10 +167,11 @@ def test_a_failed_run_gives_exit_1_and_is_listed(tmp_path, capsys, monkeypatch):
     (row,) = [line.split() for line in out.splitlines() if line.startswith("Pendulum-v1")]
     assert row == ["Pendulum-v1", "NaNLoss", "0/1", "-"]
     assert "Traceback" not in err and "non-finite" in (path / "sweep.log").read_text()
-    assert "1 worker(s) of 1 thread(s) (the default for" in err  # the summary line says what it chose
-    # Without --threads, each run takes train's default: one thread.
+    # One run at a time: train's own rule decides, by the load at the run's start; the summary says so.
+    assert "1 worker(s) of 2 thread(s) if the machine is otherwise idle at the run's start, else 1" in err
     (threads,) = glob.glob("threads-*.txt", root_dir=root)
-    assert int((root / threads).read_text()) == 1
+    recorded = yaml.safe_load((path / "config.yaml").read_text())["resolved"]["threads"]
+    assert int((root / threads).read_text()) == recorded and recorded in (1, 2)
 
 
 @pytest.mark.parametrize("entry", [["-m", "benchmark.sweep"], [os.path.join("benchmark", "sweep.py")]])

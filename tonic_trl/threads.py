@@ -1,13 +1,17 @@
 """How many CPU threads torch uses in a tonic_trl process: the one place of the rule.
 
-The rule (`default_threads`): one intra-op thread for the trainer, on the CPU and beside a
-GPU alike, and one in each `--parallel` env worker process. The default networks are small:
-more threads can speed up a run that has an idle machine to itself, but as soon as other work
-(another run, a test suite) shares the cores, the threads of every op wait for each other and
-the run is several times slower (benchmark/results/threads.md).
-A process can't know whether others will share its cores, so more threads are for
-`--threads N`, which is kept to the cores this process may use (its CPU affinity, lowered by a
-cgroup CPU quota).
+The rule (`default_threads`): a run that has the cores it may use to itself when it starts, on
+the CPU, gives torch up to `ALONE_THREADS` intra-op threads; every other run (other work
+running, a GPU run) gives it one. Each `--parallel` env worker process uses one. The default
+networks are small: two threads speed up a run alone on an idle machine, but as soon as other
+work (another run, a test suite) shares the cores, the threads of every op wait for each other
+and the run slows down several times (benchmark/results/threads.md). Whether the cores are free
+is read once, at the start (`busy_cores`: the other runnable tasks, the median of a few looks at
+the kernel's count), so runs started together see each other and take one thread each. The
+count used is recorded in config.yaml and a resume keeps it, so a run's numbers do not depend on
+what else ran when it resumed.
+More threads are for `--threads N`, which is kept to the cores this process may use (its CPU
+affinity, lowered by a cgroup CPU quota).
 OpenMP threads wait passively (`OMP_WAIT_POLICY=PASSIVE` unless it is set): a waiting thread
 sleeps instead of spinning on a core that another thread or run needs. OpenMP reads it once,
 when torch loads, so `tonic_trl/__init__.py` sets it before anything imports torch.
@@ -22,21 +26,28 @@ import weakref
 COUNT_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 WAIT_POLICY_VARIABLE = "OMP_WAIT_POLICY"
 WORKER_THREADS = 1
+ALONE_THREADS = 2  # the most measured on this project's machines (benchmark/results/threads.md)
+ALONE_BUSY = 0.5  # cores kept busy by other work below which a run counts as alone
 
 
 class ThreadsError(ValueError):
     """A thread count that can't be used; the message says which and why."""
 
 
-def default_threads(cores, workers, device):
+def default_threads(cores, workers, device, busy=0.0):
     """The trainer's torch thread count when none is asked for, from the cores this process may
-    use, its number of env worker processes and the agent's device ('cpu', 'cuda', ...): one
-    in every case (the module's docstring says why). `cores` bounds a count asked for (`choose`);
+    use, its number of env worker processes, the agent's device ('cpu', 'cuda', ...) and how many
+    cores other work kept busy as the run started (`busy_cores`; None: unknown): up to
+    `ALONE_THREADS` for a CPU run that has its cores to itself (less than half a core busy),
+    else one (the module's docstring says why). The workers step while the trainer waits for
+    them, so they do not count against it. `cores` bounds a count asked for (`choose`);
     `default_runs` counts the workers."""
     if cores < 1 or workers < 1:
         raise ValueError(f"cores and workers must be at least 1, not {cores} and {workers}")
-    del device  # a GPU run's CPU work (envs, acting glue) is as small as a CPU run's
-    return 1
+    if str(device).split(":")[0] != "cpu":  # a GPU run's CPU work (envs, acting glue) is small
+        return 1
+    alone = busy is not None and busy < ALONE_BUSY
+    return min(cores, ALONE_THREADS) if alone else 1
 
 
 def default_runs(cores, workers):
@@ -60,12 +71,12 @@ def parse(value, flag="--threads"):
     return count
 
 
-def choose(requested, cores, workers, device):
+def choose(requested, cores, workers, device, busy=0.0):
     """(threads, warning): the requested count (see `parse`) kept to `cores`, or the default
     rule's; `warning` is a line saying what is used instead of the request, else None."""
     requested = parse(requested)
     if requested is None:
-        return default_threads(cores, workers, device), None
+        return default_threads(cores, workers, device, busy), None
     if requested > cores:
         return cores, (f"--threads {requested} is more than the {cores} core(s) this process may use "
                        f"(its CPU affinity and cgroup quota): using {cores} thread(s)")
@@ -75,7 +86,9 @@ def choose(requested, cores, workers, device):
 def configure(requested, workers=1, device="cpu"):
     """Chooses the trainer's thread count (`choose`, on this process's usable cores), warns
     when it is not the requested one, applies it (`apply`) and returns it."""
-    threads, warning = choose(requested, usable_cores(), workers, str(device or "cpu"))
+    device = str(device or "cpu")
+    busy = busy_cores() if parse(requested) is None and device.startswith("cpu") else 0.0
+    threads, warning = choose(requested, usable_cores(), workers, device, busy)
     if warning is not None:
         from tonic_trl.logger import Logger
         Logger.warning(warning)
@@ -101,6 +114,31 @@ def for_worker():
 def passive_wait():
     """OMP_WAIT_POLICY=PASSIVE unless it is set; effective for torch only before it loads."""
     os.environ.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")
+
+
+# What else runs.
+def busy_cores(looks=5, interval=0.01, stat_file="/proc/stat"):
+    """How many cores other work keeps busy now: the kernel's count of runnable tasks
+    (`procs_running`), less this process's running thread, the median of `looks` looks
+    `interval` seconds apart; None where the kernel does not say."""
+    import time
+    counts = []
+    for look in range(looks):
+        fields = dict(line.split(None, 1) for line in (_read_lines(stat_file) or []) if " " in line)
+        if "procs_running" not in fields:
+            return None
+        counts.append(max(0, int(fields["procs_running"]) - 1))
+        if look + 1 < looks:
+            time.sleep(interval)
+    return sorted(counts)[len(counts) // 2]
+
+
+def _read_lines(file):
+    try:
+        with open(file) as handle:
+            return handle.read().splitlines()
+    except OSError:
+        return None
 
 
 # The cores this process may use.

@@ -169,7 +169,8 @@ def train(header=None, agent=None, environment=None, test_environment=None, trai
             seed, name = resolved.get("seed", seed), resolved.get("name", name)
             environment_name = resolved.get("environment_name", environment_name)
             device = device or resolved.get("device")
-            threads = threads if threads is not None else config.get("threads")
+            # The count the run used (the rule's choice depends on the load at its start).
+            threads = threads if threads is not None else config.get("threads") or resolved.get("threads")
     if inexact_resume and resume_path is None:
         raise UserError("--inexact-resume is for a resume: pass it with --path RUN")
     if agent is None:
