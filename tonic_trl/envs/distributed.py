@@ -31,9 +31,9 @@ def distribute(builder, parallel=1, sequential=1):
         workers = Workers([base.factory() for _ in range(sequential)])
     else:
         workers = ParallelWorkers(base.factory, parallel, sequential)
-    env = TonicEnv(workers, name=base.name, factory=base.factory,
-                   default_max_episode_steps=base.default_max_episode_steps,
-                   observation_layout=base.observation_layout)
+    env = type(base)(workers, name=base.name, factory=base.factory,
+                     default_max_episode_steps=base.default_max_episode_steps,
+                     observation_layout=base.observation_layout)
     if isinstance(template, TransformedEnv):
         env = TonicTransformedEnv(env, template.transform.clone())
     return env

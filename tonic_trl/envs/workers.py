@@ -29,6 +29,7 @@ class Workers:
         self.envs = list(envs)
         space = self.envs[0].action_space
         self.observation_size = int(np.prod(self.envs[0].observation_space.shape))
+        self.observation_shape, self.observation_dtype = observation_form(self.envs[0].observation_space)
         # A Discrete space: one index per env in [0, n), shifted by the space's start when stepping.
         self.action_count, self.action_start = discrete(space)
         if self.action_count is None:
@@ -38,7 +39,7 @@ class Workers:
         else:
             self.action_low = self.action_high = None
             self.action_size = 1
-        self.observations = np.zeros((len(self.envs), self.observation_size), np.float32)
+        self.observations = np.zeros((len(self.envs), *self.observation_shape), self.observation_dtype)
         self._observation_shape = (len(self.envs), *self.envs[0].observation_space.shape)
         self.seeds = [None] * len(self.envs)
 
@@ -64,7 +65,7 @@ class Workers:
             if mask is None or mask[index]:
                 observation, _ = env.reset(seed=self.seeds[index])
                 self.seeds[index] = None
-                self.observations[index] = np.ravel(observation)
+                self.observations[index] = np.reshape(observation, self.observation_shape)
         return self.observations
 
     def step(self, actions):
@@ -80,7 +81,7 @@ class Workers:
 
     def _step_all(self, actions):
         # Filled in place, entry by entry: a third of the cost of arrays built from lists.
-        observations = np.empty(self._observation_shape, np.float32)
+        observations = np.empty(self._observation_shape, self.observation_dtype)
         rewards = np.empty((len(self.envs), 1), np.float32)
         flags = np.zeros((3, len(self.envs), 1), bool)
         for index, (env, action) in enumerate(zip(self.envs, actions)):
@@ -89,13 +90,13 @@ class Workers:
             rewards[index] = reward
             if terminated or truncated:
                 flags[:, index] = ((terminated,), (truncated,), (True,))
-        return observations.reshape(len(self.envs), -1), rewards, flags[0], flags[1], flags[2]
+        return observations.reshape(len(self.envs), *self.observation_shape), rewards, flags[0], flags[1], flags[2]
 
     def _step_one(self, action):
         """`_step_all` for one env, without the per-worker loop and arrays (a few us less per step)."""
         observation, reward, terminated, truncated, _ = self.envs[0].step(action)
         flags = _FLAGS[int(bool(terminated)), int(bool(truncated))].copy()  # a copy: arrays handed out stay unwritten
-        observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs
+        observations = np.array(observation, self.observation_dtype).reshape(1, *self.observation_shape)  # a copy: envs may reuse theirs
         return observations, np.array([[reward]], np.float32), flags[0], flags[1], flags[2]
 
     def close(self):
@@ -113,11 +114,20 @@ class Workers:
         }
 
     def set_state(self, state):
-        self.observations = np.asarray(state["observations"], np.float32)
+        self.observations = np.asarray(state["observations"], self.observation_dtype)
         for env, env_saved in zip(self.envs, state["envs"]):
             env.reset()  # gymnasium refuses to step an env never reset; the state then overrides it
             set_env_state(env, env_saved)
         self.seeds = list(state.get("seeds") or [None] * len(self.envs))
+
+
+def observation_form(space):
+    """(shape, dtype) of the observations the core hands out: an image (a uint8 Box of rank 3,
+    H x W x C) as it is, so that pixels stay uint8 until the model; anything else as one float32
+    vector."""
+    if getattr(space, "dtype", None) == np.uint8 and len(space.shape) == 3:
+        return tuple(space.shape), np.uint8
+    return (int(np.prod(space.shape)),), np.float32
 
 
 def discrete(space):
@@ -205,6 +215,7 @@ class ParallelWorkers:
         template = make_env()
         local = Workers([template])  # reads the spaces in this process
         self.observation_size, self.action_size = local.observation_size, local.action_size
+        self.observation_shape, self.observation_dtype = local.observation_shape, local.observation_dtype
         self.action_low, self.action_high = local.action_low, local.action_high
         self.action_count, self.action_start = local.action_count, local.action_start
         template.close()
