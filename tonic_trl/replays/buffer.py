@@ -160,7 +160,9 @@ class Buffer:
                 reward[:span] = torch.where(growing, reward[:span] + discount[:span] * raw_reward[offset:],
                                             reward[:span])
                 discount[:span] = torch.where(growing, discount[:span] * raw_discount[offset:], discount[:span])
-                following[:span] = torch.where(growing, raw_following[offset:], following[:span])
+                # (over the observation's own dims too: an image's [C, H, W], not only a vector's)
+                widened = growing.reshape(*growing.shape[:2], *[1] * (following.ndim - 2))
+                following[:span] = torch.where(widened, raw_following[offset:], following[:span])
                 alive = growing & ~ends[offset:]
         return TensorDict({"observation": window.get("observation"), "action": window.get("action"),
                            "next": {"observation": following, "reward": reward, "discount": discount}},
