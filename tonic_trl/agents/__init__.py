@@ -27,3 +27,5 @@ from tonic_trl.agents.dqn import DQN  # noqa: E402
 from tonic_trl.agents.decqn import DecQN  # noqa: E402
 
 __all__ += ["DQN", "DecQN"]
+
+from tonic_trl.agents import atari  # noqa: E402,F401  (the Atari presets: agents.atari.DQN(), agents.atari.PPO())

@@ -50,6 +50,8 @@ class AtariGame(gymnasium.Env):
         self.observation_space = game.observation_space
         self.action_space = game.action_space
         self.render_mode = "rgb_array"
+        # A rendered frame per agent step: the emulator's 60 Hz over the skipped frames.
+        self.metadata = {"render_modes": ["rgb_array"], "render_fps": 60 / self.frame_skip}
         self.lives = 0
         self.game_over = True  # the next reset starts a new game (not only a new life)
 

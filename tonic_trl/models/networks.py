@@ -16,10 +16,13 @@ from tonic_trl import normalizers
 
 def observation_size(observation_spec, key="observation"):
     """The size of an env's observation: an int, or {key: size} in the spec's order for a
-    dict observation (a Composite under "observation")."""
+    dict observation (a Composite under "observation"); an image (uint8 [..., C, H, W],
+    `envs.pixels`) has its shape (C, H, W) as its size, for the conv encoders (`models.encoders`)."""
     spec = observation_spec[key]
     if isinstance(spec, Composite):
         return {name: observation_size(spec, name) for name in spec.keys()}
+    if spec.dtype == torch.uint8 and len(spec.shape) >= 3:
+        return tuple(spec.shape[-3:])
     return spec.shape[-1]
 
 
@@ -29,7 +32,12 @@ def observation_keys(observation_size):
 
 
 def flat_size(observation_size):
-    """The number of values an encoder gives for an observation of `observation_size`."""
+    """The number of values an encoder gives for an observation of `observation_size`; an image
+    has none (a vector model refuses it: images need a conv encoder)."""
+    sizes = observation_size.values() if isinstance(observation_size, dict) else [observation_size]
+    if any(isinstance(size, tuple) for size in sizes):
+        raise ValueError(f"image observations {observation_size} need a conv encoder (models.encoders), "
+                         "e.g. the Atari presets of tonic_trl.agents.atari")
     return sum(observation_size.values()) if isinstance(observation_size, dict) else observation_size
 
 
