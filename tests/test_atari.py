@@ -163,11 +163,12 @@ def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path)
         return torch.stack(outputs)
 
     first = play(env, continued=root)  # uninterrupted
-    set_state(env, saved)
-    again = play(env)  # restored: the reset continues the saved episode
+    fresh = Atari("Pong")  # a new env, never reset (as in a resumed run)
+    set_state(fresh, saved)
+    again = play(fresh)  # restored: the reset continues the saved episode, its stacks included
     assert (first == again).all()
     assert first["reward"].abs().max() <= 1  # clipped
-    env.close()
+    env.close(), fresh.close()
 
 
 def test_atari_workers_batch_through_distribute():

@@ -68,10 +68,34 @@ class FrameStack(CatFrames):
     (a step count of 0, written by `Timeouts`, which goes before it) restart their stacks; the
     episodes that a restored env continues keep the stacks loaded with the env's state."""
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # Until the first frames, each stack buffer is empty (TorchRL's UninitializedBuffer can't be
+        # read by state_dict: an env never reset could not be saved or checked against a state).
+        for name in self._buffer_names():
+            setattr(self, name, torch.empty(0, dtype=torch.uint8))
+        self.register_load_state_dict_pre_hook(self._take_loaded_shapes)
+
+    def _buffer_names(self):
+        return [f"_cat_buffers_{in_key}" for in_key in self.in_keys]
+
+    def _take_loaded_shapes(self, module, state_dict, prefix, *args):
+        """A stack buffer takes the shape of the one loaded (an env not reset yet has none)."""
+        for name in self._buffer_names():
+            loaded = state_dict.get(prefix + name)
+            if loaded is not None and getattr(self, name).shape != loaded.shape:
+                setattr(self, name, torch.empty_like(loaded))
+
+    def _call(self, next_tensordict, _reset=None):
+        for name in self._buffer_names():
+            if getattr(self, name).numel() == 0:  # built from the first frames, as CatFrames does
+                setattr(self, name, torch.nn.parameter.UninitializedBuffer())
+        return super()._call(next_tensordict, _reset=_reset)
+
     def _reset(self, tensordict, tensordict_reset):
         counts = tensordict_reset.get("step_count", None)
-        buffer = getattr(self, f"_cat_buffers_{self.in_keys[0]}")
-        if counts is None or isinstance(buffer, torch.nn.parameter.UninitializedBuffer):
+        buffer = getattr(self, self._buffer_names()[0])
+        if counts is None or buffer.numel() == 0:
             return super()._reset(tensordict, tensordict_reset)
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         starts = counts.reshape(tensordict_reset.batch_size) == 0
