@@ -1,6 +1,8 @@
 """Atari: the DQN protocol's rules against hand computations on a scripted game, then the real
 ALE game through TorchRL's image stack (uint8 throughout, exact resume, batched workers)."""
 
+import importlib.util
+
 import gymnasium
 import numpy as np
 import pytest
@@ -126,7 +128,7 @@ def test_a_game_over_resets_the_game_even_with_episodic_life():
     assert game.resets == 2
 
 
-ale_py = pytest.importorskip("ale_py")
+needs_ale = pytest.mark.skipif(importlib.util.find_spec("ale_py") is None, reason="needs ale-py (the atari extra)")
 
 
 def through_file(state, folder):
@@ -134,23 +136,30 @@ def through_file(state, folder):
     return torch.load(folder / "state.pt", weights_only=True)
 
 
-def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path):
-    from tonic_trl.envs import Atari
+def pong(workers):
+    from tonic_trl.envs import Atari, distribute
+    return Atari("Pong") if workers is None else distribute(lambda: Atari("Pong"), 1, workers)
+
+
+@needs_ale
+@pytest.mark.parametrize("workers", [None, 2])  # one env, and the trainer's batched form of it
+def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path, workers):
     from tonic_trl.envs.state import get_state, set_state
-    env = Atari("Pong")
-    assert env.observation_spec["observation"].shape == (4, 84, 84)
+    env = pong(workers)
+    batch = tuple(env.batch_size)
+    assert env.observation_spec["observation"].shape == (*batch, 4, 84, 84)
     assert env.observation_spec["observation"].dtype == torch.uint8
     env.set_seed(2)
     root = env.reset()
     assert root["observation"].dtype == torch.uint8
     frames = root["observation"]
-    assert all((frames[k] == frames[0]).all() for k in range(4))  # a reset repeats its first frame
-    torch.manual_seed(0)
-    for action in torch.randint(0, 6, (40,)):
+    assert all((frames[..., k, :, :] == frames[..., 0, :, :]).all() for k in range(4))  # a reset repeats its first frame
+    generator = torch.Generator().manual_seed(0)
+    for action in torch.randint(0, 6, (40, *batch), generator=generator):
         root["action"] = action
         _, root = env.step_and_maybe_reset(root)
     saved = through_file(get_state(env), tmp_path)  # (as a checkpoint: its tensors are the env's own)
-    actions = torch.randint(0, 6, (60,))
+    actions = torch.randint(0, 6, (60, *batch), generator=generator)
 
     def play(environment, continued=None):
         td = environment.reset() if continued is None else continued
@@ -163,7 +172,7 @@ def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path)
         return torch.stack(outputs)
 
     first = play(env, continued=root)  # uninterrupted
-    fresh = Atari("Pong")  # a new env, never reset (as in a resumed run)
+    fresh = pong(workers)  # a new env, never reset (as in a resumed run)
     set_state(fresh, saved)
     again = play(fresh)  # restored: the reset continues the saved episode, its stacks included
     assert (first == again).all()
@@ -171,6 +180,7 @@ def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path)
     env.close(), fresh.close()
 
 
+@needs_ale
 def test_atari_workers_batch_through_distribute():
     from tonic_trl.envs import Atari, distribute
     env = distribute(lambda: Atari("Breakout"), 1, 2)
@@ -183,6 +193,7 @@ def test_atari_workers_batch_through_distribute():
     env.close()
 
 
+@needs_ale
 def test_an_unknown_game_is_one_clear_error():
     from tonic_trl.envs import Atari
     with pytest.raises(ValueError, match="unknown Atari game 'Pongg'"):

@@ -74,17 +74,18 @@ class FrameStack(CatFrames):
         # read by state_dict: an env never reset could not be saved or checked against a state).
         for name in self._buffer_names():
             setattr(self, name, torch.empty(0, dtype=torch.uint8))
-        self.register_load_state_dict_pre_hook(self._take_loaded_shapes)
 
     def _buffer_names(self):
         return [f"_cat_buffers_{in_key}" for in_key in self.in_keys]
 
-    def _take_loaded_shapes(self, module, state_dict, prefix, *args):
-        """A stack buffer takes the shape of the one loaded (an env not reset yet has none)."""
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # (nn.Module's extension point for loading) A stack buffer first takes the loaded one's
+        # shape: an env not reset yet has none, and a state restores onto a new env.
         for name in self._buffer_names():
             loaded = state_dict.get(prefix + name)
             if loaded is not None and getattr(self, name).shape != loaded.shape:
                 setattr(self, name, torch.empty_like(loaded))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _call(self, next_tensordict, _reset=None):
         for name in self._buffer_names():
