@@ -153,7 +153,8 @@ def test_atari_pong_gives_uint8_stacks_of_84_by_84_and_resumes_exactly(tmp_path,
     root = env.reset()
     assert root["observation"].dtype == torch.uint8
     frames = root["observation"]
-    assert all((frames[..., k, :, :] == frames[..., 0, :, :]).all() for k in range(4))  # a reset repeats its first frame
+    # a reset repeats its first frame
+    assert all((frames[..., k, :, :] == frames[..., 0, :, :]).all() for k in range(4))
     generator = torch.Generator().manual_seed(0)
     for action in torch.randint(0, 6, (40, *batch), generator=generator):
         root["action"] = action

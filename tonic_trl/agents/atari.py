@@ -61,7 +61,8 @@ def actor_critic(observation_size, action_count, discrete=True, shared_encoder=F
         actor_network = nature_network(observation_size, lambda size: models.CategoricalPolicyHead(size, action_count))
         critic_network = nature_network(observation_size, models.ValueHead)
     return models.ActorCritic(actor=models.CategoricalActor(actor_network),
-                              critic=ValueOperator(critic_network, in_keys=["observation"]), observation_normalizer=None)
+                              critic=ValueOperator(critic_network, in_keys=["observation"]),
+                              observation_normalizer=None)
 
 
 def DQN(**options):
