@@ -261,10 +261,10 @@ def main(argv=None):
     except (UserError, ImportError) as error:
         report("Error", error)
         return 2
+    from tonic_trl.launch import run  # loads torch and TorchRL
     from tonic_trl.logger import quiet_libraries
-    quiet_libraries(verbose)  # before torchrl is imported
-    from tonic_trl.launch import run
     from tonic_trl.trainer import Interrupted, TrainingError
+    quiet_libraries(verbose)  # once TorchRL's import has made its logger, whose lines it reformats
     try:
         run(settings)
     except (UserError, TrainingError, ImportError) as error:

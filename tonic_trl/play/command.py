@@ -72,8 +72,6 @@ def main(argv=None):
     except UserError as error:
         report("Error", error)
         return 2
-    from tonic_trl.logger import quiet_libraries
-    quiet_libraries(args.verbose)  # before torchrl is imported
     renderer = True
     if args.video:
         quiet_renderer_cleanup()  # kept to the end: the failed context may be freed at exit
@@ -89,6 +87,8 @@ def main(argv=None):
             report("Error", renderer_failure(error_text(error)))
             return 2
         raise
+    from tonic_trl.logger import quiet_libraries
+    quiet_libraries(args.verbose)  # once TorchRL's import has made its logger, whose lines it reformats
     try:
         play(args, window=window, renderer=renderer)
     except (UserError, ImportError) as error:
