@@ -67,8 +67,15 @@ def quiet_libraries(verbose=False):
             torchrl.setLevel(logging.WARNING)  # where it is imported already
             _LEVEL_SET["torchrl"] = True
     for handler in torchrl.handlers:
-        if isinstance(handler, logging.StreamHandler) and not getattr(handler.stream, "isatty", lambda: False)():
+        if isinstance(handler, logging.StreamHandler) and not _is_terminal(handler.stream):
             handler.setFormatter(logging.Formatter("%(asctime)s [%(name)s][%(levelname)s] %(message)s"))
+
+
+def _is_terminal(stream):
+    try:
+        return bool(getattr(stream, "isatty", lambda: False)())
+    except ValueError:  # a closed stream (the handler outlived it)
+        return False
 
 
 @contextlib.contextmanager
