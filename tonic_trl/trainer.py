@@ -33,6 +33,20 @@ class Interrupted(KeyboardInterrupt):
 
 INTERRUPTING = (signal.SIGINT, signal.SIGTERM)
 
+STEPS_CAP_VARIABLE = "TONIC_TRL_MAX_STEPS"
+
+
+def steps_cap():
+    """The environment's cap on every run, for quick checks (the README's test): with
+    TONIC_TRL_MAX_STEPS=N each `run()` trains at most N steps (up to the batch boundary at or
+    past them), with epochs and checkpoints at least every N steps. None when it is unset."""
+    text = os.environ.get(STEPS_CAP_VARIABLE, "").strip()
+    if not text:
+        return None
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"{STEPS_CAP_VARIABLE}={text!r}: give a positive number of steps, or unset it")
+    return int(text)
+
 
 class _FiniteActions(TensorDictModuleBase):
     """Runs a policy and refuses non-finite actions before the env steps with them (an env
@@ -104,6 +118,11 @@ class Trainer:
                  show_progress=True, replace_checkpoint=False, device=None, final_epoch=True):
         self.device, self.final_epoch = device, final_epoch
         self.max_steps, self.epoch_steps, self.save_steps = int(steps), int(epoch_steps), int(save_steps)
+        self.steps_cap, self._steps_asked = steps_cap(), self.max_steps
+        if self.steps_cap is not None:  # a quick check still logs a row and writes a checkpoint
+            self.max_steps = min(self.max_steps, self.steps_cap)
+            self.epoch_steps = min(self.epoch_steps, self.steps_cap)
+            self.save_steps = min(self.save_steps, self.steps_cap)
         self.test_episodes, self.show_progress = test_episodes, show_progress
         self.replace_checkpoint = replace_checkpoint
         self.hooks = {point: [] for point in self.HOOK_POINTS}
@@ -145,6 +164,11 @@ class Trainer:
 
     # The loop.
     def run(self):
+        if self.steps_cap is not None:  # from where this run starts (a resume goes on N more steps)
+            self.max_steps = min(self._steps_asked, self.steps + self.steps_cap)
+            if self.max_steps < self._steps_asked:
+                Logger.warning(f"{STEPS_CAP_VARIABLE}={self.steps_cap}: training stops at step {self.max_steps} "
+                               f"of {self._steps_asked}")
         if self.steps >= self.max_steps:
             print(f"Nothing to do: {self.steps} steps done, the trainer's limit is {self.max_steps}")
             return
