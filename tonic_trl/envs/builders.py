@@ -98,7 +98,24 @@ def _register_bullet():
 
 def _make_bullet(name, kwargs, observation_keys=None):
     _register_bullet()
-    return _make_gym(name, kwargs, observation_keys)
+    return QuietConnection(_make_gym(name, kwargs, observation_keys))
+
+
+class QuietConnection(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
+    """A Bullet env whose connection to its physics server, at its first reset, drops what
+    pybullet's C code prints then (`argv[0]=` lines) when the scripts are quiet (`banners_dropped`).
+    Recorded in the env's spec, so an env rebuilt from it (play's render modes) is quiet too."""
+
+    def __init__(self, env):
+        gymnasium.utils.RecordConstructorArgs.__init__(self)
+        gymnasium.Wrapper.__init__(self, env)
+
+    def reset(self, **kwargs):
+        if getattr(self.unwrapped, "physicsClientId", -1) >= 0:  # connected: nothing is printed
+            return self.env.reset(**kwargs)
+        from tonic_trl.logger import banners_dropped
+        with banners_dropped():
+            return self.env.reset(**kwargs)
 
 
 def _make_control_suite(domain, task, kwargs, observation_keys=None):
