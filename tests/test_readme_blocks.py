@@ -3,9 +3,10 @@
 Each ```bash or ```python block follows a marker line `<!-- ci:GROUP[/STEP] [FLAG ...] -->`.
 The blocks of one GROUP run in README order in one fresh temporary folder (a later block uses an
 earlier one's output: plot, play and resume after the main job); each group starts from an empty
-folder holding only a link to the repository's `.venv`, as a clone's root does. Bash blocks run
-through `bash -e` (the block fails at its first failing command), python blocks through the
-venv's python, with the repository first on PYTHONPATH. Budgets are shortened by one mechanism:
+folder holding only a link to the repository's `.venv`, as a clone's root does; two groups run
+at a time. Bash blocks run through `bash -e` (the block fails at its first failing command),
+python blocks through `.venv/bin/python -c`, as typed into the interpreter, with the repository
+first on PYTHONPATH. Budgets are shortened by one mechanism:
 TONIC_TRL_MAX_STEPS (see `tonic_trl.trainer.steps_cap`), which every Trainer honours and the
 plain-TorchRL block reads itself; the text is never edited, except for the Ray block's cluster
 placeholders (see `test_readme_ray_block`). Each block is checked by its exit code and by a claim
