@@ -209,6 +209,12 @@ def check_discrete(run):
     assert in_range(column(log, "test/episode_score/mean"), PENDULUM_SCORES)
 
 
+def check_atari(run):
+    log = run.folder / "ALE" / "Breakout-v5" / "PPO-1x8" / "0" / "log.csv"  # 8 sequential workers
+    assert column(log, "train/steps") == [steps_at_cap(128 * 8)], log  # 128 steps of 8 workers per batch
+    assert in_range(column(log, "test/episode_score/mean"), (0, 864))  # Breakout's scores
+
+
 CLAIMS = {
     "main": Claim(check_main),
     "main/plot": Claim(check_plot),
@@ -249,6 +255,7 @@ CLAIMS = {
         assert len(trainer.hooks["after_collect"]) == 1
     """),
     "discrete": Claim(check_discrete),
+    "atari": Claim(check_atari),
     "torchrl": Claim(after="""
         assert len(replay) == frames == CAP  # every collected frame (all in the uniform warm-up)
         losses = loss(replay.sample())  # the loss of TorchRL's modules, on the block's replay
