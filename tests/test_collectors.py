@@ -1,4 +1,4 @@
-"""LeanCollector gives the batches of TorchRL's Collector, and falls back to it off its path."""
+"""The fast layer's LeanCollector gives the batches of TorchRL's Collector, and falls back to it off its path."""
 
 import gc
 
@@ -8,7 +8,7 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
 
 import tonic_trl
-from tonic_trl.collectors import LeanCollector
+from tonic_trl.fast.collector import LeanCollector
 from tonic_trl.envs import Gym, distribute
 
 
@@ -91,7 +91,7 @@ def test_garbage_collector_state_restored(enabled, monkeypatch):
 
 
 def test_lean_rollouts_stack_entry_by_entry(monkeypatch):
-    from tonic_trl import collectors
+    from tonic_trl.fast import collector as collectors
     results = []
     original = collectors.stack_into
 
@@ -113,7 +113,7 @@ def _step_tensordicts(count=5):
 
 @pytest.mark.parametrize("dim", [0, 1])
 def test_stack_into_equals_torch_stack(dim):
-    from tonic_trl.collectors import stack_into
+    from tonic_trl.fast.collector import stack_into
     steps = _step_tensordicts()
     expected = torch.stack(steps, dim)
     out = expected.clone().zero_()
@@ -124,7 +124,7 @@ def test_stack_into_equals_torch_stack(dim):
 @pytest.mark.parametrize("change", ["missing key", "key order", "nested key", "lazy stack"])
 def test_stack_into_refuses_other_layouts(change):
     from tensordict import LazyStackedTensorDict
-    from tonic_trl.collectors import stack_into
+    from tonic_trl.fast.collector import stack_into
     steps = _step_tensordicts()
     out = torch.stack(steps, 0).clone()
     if change == "missing key":

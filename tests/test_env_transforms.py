@@ -274,23 +274,3 @@ def test_lean_step_equals_torchrl_transformed_env(closing):
         assert set(mine.keys(True, True)) == set(reference.keys(True, True))
         for key in reference.keys(True, True):
             assert torch.equal(mine[key], reference[key]), key
-
-
-def test_private_fast_paths_equal_the_public_calls():
-    from tensordict import TensorDict
-
-    from tonic_trl.envs.env import entries, get_entry, new_tensordict, set_entry, set_next
-    values = {"a": torch.arange(6.0).reshape(3, 2), "b": torch.ones(3, 1, dtype=torch.bool)}
-    fast, public = new_tensordict(dict(values), torch.Size([3])), TensorDict(dict(values), batch_size=[3])
-    assert (fast == public).all() and fast.batch_size == public.batch_size
-    assert dict(entries(fast)) == dict(fast.items())
-    assert get_entry(fast, "a") is fast.get("a") and get_entry(public, ("a",)) is public.get("a")
-    set_entry(fast, "c", torch.zeros(3, 4))
-    public.set("c", torch.zeros(3, 4))
-    set_next(fast, new_tensordict({"a": torch.zeros(3, 2)}, torch.Size([3])))
-    public.set("next", TensorDict({"a": torch.zeros(3, 2)}, batch_size=[3]))
-    assert set(fast.keys(True, True)) == set(public.keys(True, True))
-    assert (fast == public).all()
-    locked = public.clone().lock_()
-    with pytest.raises(RuntimeError):
-        set_entry(locked, "d", torch.zeros(3))  # the public path, with its checks, for a locked one

@@ -1,5 +1,6 @@
 """The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints."""
 
+import functools
 import os
 import signal
 import threading
@@ -8,14 +9,12 @@ import time
 import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tonic_trl import checkpoint, devices, seeding, threads
-from tonic_trl.collectors import LeanCollector
+from tonic_trl import checkpoint, devices, fast, seeding, threads
 from tonic_trl.envs import state as env_states
-from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
-from tonic_trl.models import direct
 
 
 class TrainingError(Exception):
@@ -48,9 +47,13 @@ class _FiniteActions(TensorDictModuleBase):
         return self._act(tensordict, self.policy)
 
     def rollout_call(self):
-        """A function equivalent to calling this module, for one rollout: the policy's own
-        `rollout_call()` where it has one (see `LeanCollector`), then the check."""
-        return direct.rollout_call_around(self, self.policy, self._act)
+        """A function equivalent to calling this module, for one rollout (what the fast layer's
+        collector calls instead, see `fast.collector`): the policy's own `rollout_call()`, then
+        the check; this module itself where the policy has none."""
+        inner = getattr(self.policy, "rollout_call", None)
+        if inner is None:
+            return self
+        return functools.partial(self._act, policy=inner())
 
     def _act(self, tensordict, policy):
         return self._checked(policy(tensordict))
@@ -62,9 +65,8 @@ class _FiniteActions(TensorDictModuleBase):
 
 
 def _all_finite(tensor):
-    """torch.isfinite(tensor).all(), in numpy for a CPU tensor (a third of the cost per step)."""
-    array = numpy_view(tensor)
-    return bool(np.isfinite(array).all()) if array is not None else bool(torch.isfinite(tensor).all())
+    """torch.isfinite(tensor).all(), in numpy (the action goes to the env's numpy core anyway)."""
+    return bool(np.isfinite(tensor.numpy(force=True)).all())
 
 
 class Trainer:
@@ -159,7 +161,7 @@ class Trainer:
         cpu = torch.device("cpu")
         placement = {} if self.device == cpu else dict(
             policy_device=self.device, env_device=cpu, storing_device=cpu, trust_policy=True)
-        collector = LeanCollector(
+        collector = fast.lean(Collector)(
             self.environment, policy, frames_per_batch=self.agent.steps_between_updates * self.workers,
             total_frames=-1, exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
             auto_register_policy_transforms=False, **placement)

@@ -37,8 +37,8 @@ def ours(agent_name):
     torch.set_num_threads(1)
     import tonic_trl
     from torchrl.envs.utils import ExplorationType, set_exploration_type
-    from tonic_trl import seeding
-    from tonic_trl.collectors import LeanCollector
+    from torchrl.collectors import Collector
+    from tonic_trl import fast, seeding
     from tonic_trl.trainer import _FiniteActions
     env = tonic_trl.envs.ControlSuite("walker-walk")
     agent = getattr(tonic_trl.agents, agent_name)(
@@ -48,7 +48,7 @@ def ours(agent_name):
     env.set_seed(0)
     agent.initialize(env.observation_spec, env.action_spec, seed=0)
     policy = _FiniteActions(agent.policy, "action")  # what the trainer gives the collector
-    collector = LeanCollector(env, policy, frames_per_batch=agent.steps_between_updates, total_frames=-1,
+    collector = fast.lean(Collector)(env, policy, frames_per_batch=agent.steps_between_updates, total_frames=-1,
                               exploration_type=ExplorationType.RANDOM, track_traj_ids=False,
                               auto_register_policy_transforms=False)
     batches, steps = iter(collector), 0

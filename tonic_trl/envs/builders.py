@@ -23,6 +23,7 @@ import io
 
 import gymnasium
 
+from tonic_trl import fast
 from tonic_trl.envs.control_suite import ControlSuiteEnv, check_task, split_name
 from tonic_trl.envs.env import TonicEnv
 from tonic_trl.envs.observations import FlatDictObservation
@@ -113,7 +114,7 @@ def build(factory, name, default_limit, terminal_timeouts=False, time_feature=Fa
     if max_episode_steps == "default" and suite_limit is None:
         raw.close()
         raise ValueError(f"{name} has no default episode length: pass max_episode_steps")
-    base = TonicEnv(Workers([raw]), name=name, batched=False, factory=factory,
+    base = fast.lean(TonicEnv)(Workers([raw]), name=name, batched=False, factory=factory,
                     default_max_episode_steps=suite_limit,
                     observation_layout=getattr(raw, "observation_layout", None))
     return wrap(base, terminal_timeouts=terminal_timeouts, time_feature=time_feature,

@@ -9,8 +9,8 @@ length is counted by `Workers`, so reaching it is a truncation. A physics error
 `crashes.txt` in the run folder (`$TONIC_TRL_RUN_PATH`), or warned about.
 With `visualize_reward` (the suite's option: the colours show the reward), the colours are
 set when a frame is rendered, from the reward of the state shown, not after every step:
-the suite's after-step colouring computes the task's reward a second time per step, which
-costs a third of a walker step (benchmark/results/speed_walker.md).
+the suite's after-step colouring computes the task's reward a second time per step (what
+that costs: benchmark/results/speed_walker.md).
 """
 
 import os

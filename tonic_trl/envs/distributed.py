@@ -2,6 +2,7 @@
 
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 
+from tonic_trl import fast
 from tonic_trl.envs.env import TonicEnv
 from tonic_trl.envs.workers import ParallelWorkers, Workers
 from tonic_trl.envs.wrap import TonicTransformedEnv
@@ -31,9 +32,9 @@ def distribute(builder, parallel=1, sequential=1):
         workers = Workers([base.factory() for _ in range(sequential)])
     else:
         workers = ParallelWorkers(base.factory, parallel, sequential)
-    env = TonicEnv(workers, name=base.name, factory=base.factory,
+    env = fast.lean(TonicEnv)(workers, name=base.name, factory=base.factory,
                    default_max_episode_steps=base.default_max_episode_steps,
                    observation_layout=base.observation_layout)
     if isinstance(template, TransformedEnv):
-        env = TonicTransformedEnv(env, template.transform.clone())
+        env = fast.lean(TonicTransformedEnv)(env, template.transform.clone())
     return env

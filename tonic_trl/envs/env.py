@@ -19,56 +19,6 @@ from tonic_trl import seeding
 _NEXT_ENTRIES = ("observation", "reward", "terminated", "truncated", "done")
 
 
-# The one place that builds TensorDicts through tensordict's private fast paths: each skips
-# checks that hold by construction here (the batch size is the env's, the entries are
-# tensors of that batch); tests/test_envs.py checks them against the public calls.
-def new_tensordict(entries, batch_size):
-    """TensorDict(entries, batch_size) without the per-entry validation."""
-    return TensorDict._new_unsafe(entries, batch_size=batch_size)
-
-
-def entries(tensordict):
-    """The {key: value} mapping of a TensorDict's root, read without a `get` per key
-    (do not modify it)."""
-    if type(tensordict) is TensorDict:
-        return tensordict._tensordict
-    return dict(tensordict.items())
-
-
-def get_entry(tensordict, key):
-    """tensordict.get(key) for a root key, read from the plain dict of a plain TensorDict."""
-    if type(tensordict) is TensorDict and type(key) is str:
-        value = tensordict._tensordict.get(key)
-        if value is not None:
-            return value
-    return tensordict.get(key)
-
-
-def set_entry(tensordict, key, value):
-    """tensordict.set(key, value) for a `value` of the tensordict's batch and device by
-    construction (computed from its own entries), without the checks of `set` (a tenth
-    of its cost)."""
-    if type(tensordict) is TensorDict and not tensordict.is_locked and type(key) is str:
-        tensordict._set_str(key, value, validated=True, inplace=False)
-    else:
-        tensordict.set(key, value)
-    return tensordict
-
-
-def numpy_view(tensor):
-    """The numpy view of a CPU tensor that needs no grad, else None (on an accelerator, or
-    requiring grad): the env path does its per-step arithmetic in numpy where it can."""
-    try:
-        return tensor.numpy()
-    except (RuntimeError, TypeError):
-        return None
-
-
-def set_next(tensordict, next_tensordict):
-    """tensordict["next"] = next_tensordict (of the env's batch size by construction)."""
-    return set_entry(tensordict, "next", next_tensordict)
-
-
 class TonicEnv(EnvBase):
     """A batch of W workers (batch size [W]), or one env with batch size [] if `batched=False`.
 
@@ -121,18 +71,22 @@ class TonicEnv(EnvBase):
     def _tensor(self, array):
         return torch.from_numpy(array if self._batched else array[0])
 
+    def _tensordict(self, entries):
+        """The TensorDict of this env's batch size over `entries` (tensors of that batch)."""
+        return TensorDict(entries, batch_size=self._shape)
+
     def _split(self, observations):
         """A dict observation: the layout's keys as views of the flat observations."""
-        return new_tensordict({key: observations[..., part] for key, part in self._slices}, self._shape)
+        return self._tensordict({key: observations[..., part] for key, part in self._slices})
 
     def _root(self, observations):
         flags = np.zeros((3, self._count, 1), bool)
         observations = self._tensor(observations)
-        return new_tensordict({
+        return self._tensordict({
             "observation": observations if self._slices is None else self._split(observations),
             "done": self._tensor(flags[0]),
             "terminated": self._tensor(flags[1]), "truncated": self._tensor(flags[2]),
-        }, self._shape)
+        })
 
     def _reset(self, tensordict=None, **kwargs):
         if self._restored:  # continue the episodes of a restored state instead of starting new ones
@@ -146,16 +100,17 @@ class TonicEnv(EnvBase):
         return self._root(self.workers.reset(mask))
 
     def _step(self, tensordict):
-        actions = get_entry(tensordict, "action")
-        array = numpy_view(actions)
-        result = self.workers.step(array if array is not None else actions.detach().cpu().numpy())
+        return self._outputs(self.workers.step(tensordict.get("action").numpy(force=True)))
+
+    def _outputs(self, result):
+        """The step's TensorDict from the core's arrays."""
         if np.count_nonzero(np.isfinite(result[0])) != result[0].size:  # (numpy's cheapest form of this test)
             raise FloatingPointError(f"env {self.name} returned a non-finite observation")
         arrays = result if self._batched else [array[0] for array in result]
         outputs = dict(zip(_NEXT_ENTRIES, map(torch.from_numpy, arrays)))
         if self._slices is not None:
             outputs["observation"] = self._split(outputs["observation"])
-        return new_tensordict(outputs, self._shape)
+        return self._tensordict(outputs)
 
     def _set_seed(self, seed):
         if seed is not None:

@@ -20,6 +20,7 @@ what it lacks.
 
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 
+from tonic_trl import fast
 from tonic_trl.envs.control_suite import control_state, set_control_state
 from tonic_trl.envs.workers import env_state, set_env_state
 
@@ -74,7 +75,7 @@ def kind(env):
     """What state `simulator_state(env)` gives, as a name (e.g. "GymEnv", "SerialEnv[GymEnv, GymEnv]"):
     a state restores only onto an env of the same kind."""
     if own_state(env):
-        return type(env).__name__
+        return fast.readable(type(env)).__name__
     if gym_env(env) is not None:
         return "GymEnv"
     if dm_control_env(env) is not None:

@@ -6,80 +6,46 @@
 - `ObservationKeys`: gathers a TorchRL env's root observation entries into one dict observation.
 
 They work on any TorchRL env, batched or not, with partial resets ("_reset").
-On CPU tensors Timeouts' arithmetic runs in numpy on the tensors' memory, because a torch
-call on a tensor of a few numbers costs several times a numpy one, a cost paid at every
-env step (benchmark/results/env_speed.md); ActionRescale's clamp is the exception (torch's
-costs less than numpy's clip). Elsewhere (an accelerator, a tensor that requires grad) the
-same formulas run in torch.
 """
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import StepCounter, Transform
-
-from tonic_trl.envs.env import get_entry, numpy_view, set_entry
+from torchrl.envs import ActionScaling, ClipTransform, Compose, StepCounter, Transform
 
 
-class ActionRescale(Transform):
+class ActionRescale(Compose):
     """The agent's action in [-1, 1] is clipped to [-1, 1], then mapped affinely onto the
     bounds of the env's action spec: -1 to `low`, +1 to `high`. The action spec seen by the
-    agent is [-1, 1]; the root "action" keeps the agent's own (unclipped) value."""
+    agent is [-1, 1]; the root "action" keeps the agent's own (unclipped) value.
 
-    invertible = True
+    It is TorchRL's `ClipTransform` to [-1, 1] then `ActionScaling` (a `Compose` of them:
+    TorchRL runs the inverse calls in reverse order), with tonic_trl's one-line refusal of
+    action specs that have no finite bounds."""
 
     def __init__(self, action_key="action"):
-        super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
-
-    def _affine(self):
-        """(scale, offset, unit) from the bounds beneath this transform, read once."""
-        affine = self.__dict__.get("_affine_cache")
-        if affine is None:
-            self._record(self.parent.full_action_spec[self.in_keys_inv[0]])
-            affine = self.__dict__["_affine_cache"]
-        return affine
-
-    def _record(self, spec):
-        if not isinstance(spec, Bounded):
-            raise ValueError(f"ActionRescale needs a bounded action spec, not {type(spec).__name__} "
-                             "(use scaled_actions=False)")
-        low, high = spec.space.low.to(spec.dtype), spec.space.high.to(spec.dtype)
-        if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
-            raise ValueError("ActionRescale needs finite action bounds (use scaled_actions=False)")
-        unit = bool((low == -1).all() and (high == 1).all())
-        scale, offset = (high - low) / 2, (high + low) / 2
-        self.__dict__["_affine_cache"] = (scale, offset, unit)
-
-    def _inv_apply_transform(self, action):
-        # In torch also on the CPU: torch's clamp costs less than numpy's clip (unlike Timeouts' ops).
-        scale, offset, unit = self._affine()
-        clipped = action.clamp(-1.0, 1.0)
-        if unit:
-            return clipped
-        if scale.device != action.device:
-            scale, offset = scale.to(action.device), offset.to(action.device)
-        return clipped * scale + offset
-
-    def _inv_call(self, tensordict):
-        key = self.__dict__.get("_key") or self.__dict__.setdefault("_key", self.in_keys_inv[0])
-        return set_entry(tensordict, key, self._inv_apply_transform(get_entry(tensordict, key)))
-
-    def _step(self, tensordict, next_tensordict):
-        return next_tensordict  # nothing to do on the way out (Transform's default loops over no keys)
+        self.action_key = action_key
+        scaling = ActionScaling(in_keys_inv=[action_key], in_keys=[])
+        clip = ClipTransform(in_keys_inv=[action_key], low=-1.0, high=1.0)
+        for part, name in ((scaling, "loc"), (scaling, "scale"), (clip, "low"), (clip, "high")):
+            part.register_buffer(name, getattr(part, name), persistent=False)  # constants: no state to save
+        super().__init__(scaling, clip)
 
     def transform_input_spec(self, input_spec):
-        input_spec = input_spec.clone()
-        key = ("full_action_spec", self.in_keys_inv[0])
-        spec = input_spec[key]
-        self._record(spec)
-        input_spec[key] = Bounded(-1.0, 1.0, shape=spec.shape, dtype=spec.dtype, device=spec.device)
-        return input_spec
+        check_bounded(input_spec["full_action_spec", self.action_key])
+        return super().transform_input_spec(input_spec)
 
     def clone(self):
-        copy = super().clone()
-        copy.__dict__.pop("_affine_cache", None)  # the bounds are read again from its own parent
-        return copy
+        return type(self)(self.action_key)  # the bounds are read again from its own parent
+
+
+def check_bounded(spec):
+    """Refuses, in one line, an action spec that ActionRescale can't map onto."""
+    if not isinstance(spec, Bounded):
+        raise ValueError(f"ActionRescale needs a bounded action spec, not {type(spec).__name__} "
+                         "(use scaled_actions=False)")
+    if not (torch.isfinite(spec.space.low).all() and torch.isfinite(spec.space.high).all()):
+        raise ValueError("ActionRescale needs finite action bounds (use scaled_actions=False)")
 
 
 class Timeouts(StepCounter):
@@ -97,7 +63,6 @@ class Timeouts(StepCounter):
         super().__init__(max_steps=limit, truncated_key="truncated", step_count_key="step_count")
         self.terminal = bool(terminal)
         self._last = None  # the counts the env's current root holds
-        self._last_array = None  # their numpy view, where they have one
         self._restored = None  # counts to continue at the next full reset
 
     @property
@@ -105,39 +70,18 @@ class Timeouts(StepCounter):
         return self.max_steps
 
     def _step(self, tensordict, next_tensordict):
-        count = get_entry(tensordict, "step_count")
-        state = self.__dict__  # (nn.Module's attribute lookups and __setattr__ cost more than the step)
-        # The counts this transform wrote last come with their numpy view (one torch call less).
-        array = state["_last_array"] if count is state["_last"] else numpy_view(count)
-        if array is not None:
-            array = array + 1
-            count = torch.from_numpy(array)
-        else:
-            count = count + 1
-        set_entry(next_tensordict, "step_count", count)
-        state["_last"], state["_last_array"] = count, array
-        if self.max_steps is None:
-            return next_tensordict
-        truncated = get_entry(next_tensordict, "truncated")
-        truncated_array = numpy_view(truncated) if array is not None else None
-        if truncated_array is not None:
-            if array.size == 1:  # one env: Python scalars (a numpy reduction costs more)
-                usual = array.item() < self.max_steps and not truncated_array.item()
-            else:
-                # (count_nonzero is numpy's cheapest test on a few values; .max() and .any() cost more)
-                usual = not (np.count_nonzero(array >= self.max_steps) or np.count_nonzero(truncated_array))
-            if usual:
-                return next_tensordict  # the usual step: no flag to change
-        elif not ((count >= self.max_steps) | truncated).any():
-            return next_tensordict
-        timeout = count >= self.max_steps
-        terminated = next_tensordict.get("terminated")
-        if self.terminal:
-            terminated = terminated | timeout
-        truncated = (truncated | timeout) & ~terminated
-        next_tensordict.set("terminated", terminated)
-        next_tensordict.set("truncated", truncated)
-        next_tensordict.set("done", terminated | truncated)
+        count = tensordict.get("step_count") + 1
+        next_tensordict.set("step_count", count)
+        self._last = count
+        if self.max_steps is not None:
+            timeout = count >= self.max_steps
+            terminated = next_tensordict.get("terminated")
+            if self.terminal:
+                terminated = terminated | timeout
+            truncated = (next_tensordict.get("truncated") | timeout) & ~terminated  # never both
+            next_tensordict.set("terminated", terminated)
+            next_tensordict.set("truncated", truncated)
+            next_tensordict.set("done", terminated | truncated)
         return next_tensordict
 
     def _reset(self, tensordict, tensordict_reset):
@@ -153,9 +97,9 @@ class Timeouts(StepCounter):
                 counts = torch.zeros(shape, dtype=torch.int64, device=tensordict_reset.device)
             else:
                 counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
-        self.__dict__["_restored"] = None
+        self._restored = None
         tensordict_reset.set("step_count", counts)
-        self.__dict__["_last"], self.__dict__["_last_array"] = counts, numpy_view(counts)
+        self._last = counts
         return tensordict_reset
 
     def get_state(self):
@@ -166,7 +110,7 @@ class Timeouts(StepCounter):
 
     def clone(self):
         copy = super().clone()
-        copy._last = copy._last_array = copy._restored = None
+        copy._last = copy._restored = None
         return copy
 
 

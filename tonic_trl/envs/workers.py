@@ -79,7 +79,7 @@ class Workers:
         return result
 
     def _step_all(self, actions):
-        # Filled in place, entry by entry: a third of the cost of arrays built from lists.
+        # Filled in place, entry by entry, rather than built from lists (benchmark/results/env_speed.md).
         observations = np.empty(self._observation_shape, np.float32)
         rewards = np.empty((len(self.envs), 1), np.float32)
         flags = np.zeros((3, len(self.envs), 1), bool)
@@ -92,7 +92,7 @@ class Workers:
         return observations.reshape(len(self.envs), -1), rewards, flags[0], flags[1], flags[2]
 
     def _step_one(self, action):
-        """`_step_all` for one env, without the per-worker loop and arrays (a few us less per step)."""
+        """`_step_all` for one env, without the per-worker loop and arrays."""
         observation, reward, terminated, truncated, _ = self.envs[0].step(action)
         flags = _FLAGS[int(bool(terminated)), int(bool(truncated))].copy()  # a copy: arrays handed out stay unwritten
         observations = np.array(observation, np.float32).reshape(1, -1)  # a copy: envs may reuse theirs

@@ -15,43 +15,30 @@ after them (`env.append_transform(...)`).
 
 import sys
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical, Composite, OneHot
-from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 
+from tonic_trl import fast
 from tonic_trl.envs import state as env_states
-from tonic_trl.envs.env import TonicEnv, entries, new_tensordict, set_entry, set_next
+from tonic_trl.envs.env import TonicEnv
 from tonic_trl.envs.observations import layout
 from tonic_trl.envs.transforms import ActionRescale, ObservationKeys, TimeFeature, Timeouts
 
-_NOT_CARRIED = ("next", "action", "reward")
-
-
-def done_any(done):
-    """done.any(), in numpy for a CPU tensor (a few us less; count_nonzero is numpy's cheapest test)."""
-    return bool(np.count_nonzero(done.numpy())) if done.is_cpu else bool(done.any())
-
-
-def _plain(tensordict):
-    """A root without partial steps ("_step") or preset outputs ("next"): the lean path's case."""
-    root = entries(tensordict)
-    return "_step" not in root and "next" not in root
-
-
 class TonicTransformedEnv(TransformedEnv):
-    """A `TransformedEnv` with a lean step over a `TonicEnv`, and the env state of the base
-    plus the transforms' (`get_state`/`set_state`) for exact resumes.
+    """A `TransformedEnv` with the env state of the base plus the transforms'
+    (`get_state`/`set_state`) for exact resumes.
 
-    Over a `TonicEnv` (which always writes all its entries), `step` and
-    `step_and_maybe_reset` skip TorchRL's generic completion and checks, and build the
-    next root in one go (what `step_mdp` gives); resets go through TorchRL's `maybe_reset`.
-    Over any other env, every call is TorchRL's own, and the env's outputs of its last step
-    or reset are kept (a reference) as the observations it acts on next: the state saves
-    them, with the base env's simulator state (`envs.state`), since a GymEnv or DMControlEnv
-    can't give them back; after `set_state`, the next full reset returns them."""
+    Over an env that can't give back its observations (not a `TonicEnv`, nor an env with
+    its own get_state/set_state), the env's outputs of its last step or reset are kept (a
+    reference) as the observations it acts on next: the state saves them, with the base
+    env's simulator state (`envs.state`), since a GymEnv or DMControlEnv can't give them
+    back; after `set_state`, the next full reset returns them."""
+
+    _root = None  # the outputs of the last step or reset (the next root's entries), for get_state
+    _restored_root = None  # the root that the next full reset returns, after set_state
 
     @property
     def timeouts(self):
@@ -69,66 +56,10 @@ class TonicTransformedEnv(TransformedEnv):
         base = self.base_env
         return getattr(base, "name", None) or getattr(base, "env_name", None) or type(base).__name__
 
-    def _lean(self):
-        """(base env, the transforms' step calls to make, batch size, root keys, keys the inverse
-        calls write, the inverse calls to make) over a TonicEnv, else None; read once
-        (TransformedEnv's `transform`, `base_env` and `batch_size` are properties that cost
-        several us each)."""
-        lean = self.__dict__.get("_lean_parts", False)
-        if lean is False:
-            lean = None
-            if isinstance(self.base_env, TonicEnv):  # the entries a root holds: observations and flags
-                keys = tuple(self.observation_spec.keys()) + tuple(self.full_done_spec.keys())
-                transform = self.transform
-                transforms = tuple(transform) if isinstance(transform, Compose) else (transform,)
-                written = tuple({key for t in transforms for key in t.in_keys_inv})
-                # The inverse calls in TorchRL's (reverse) order and the step calls, without
-                # those that do nothing (Transform's _inv_call without in_keys_inv, e.g.
-                # Timeouts'; ActionRescale's _step).
-                inverse = tuple(t for t in reversed(transforms)
-                                if t.in_keys_inv or type(t)._inv_call is not Transform._inv_call)
-                outward = tuple(t for t in transforms if type(t)._step is not ActionRescale._step)
-                if all(isinstance(key, str) for key in written):
-                    lean = (self.base_env, outward, self.batch_size, keys, written, inverse)
-            self.__dict__["_lean_parts"] = lean
-        return lean
-
-    def empty_cache(self):
-        self.__dict__.pop("_lean_parts", None)  # transforms were added or replaced
-        super().empty_cache()
-
-    def _lean_step(self, lean, tensordict):
-        """What TransformedEnv._step does (Compose's inverse calls in reverse order, the base
-        step, Compose's step calls), on the transforms read once. Instead of TransformedEnv's
-        shallow copy of the root, the entries that the inverse calls write (their
-        `in_keys_inv`) are put back afterwards."""
-        base, transforms, _, _, written, inverse = lean
-        root = entries(tensordict)
-        saved = [(key, root.get(key)) for key in written]
-        inputs = tensordict
-        for transform in inverse:
-            inputs = transform._inv_call(inputs)
-        try:
-            next_tensordict = base._step(inputs)
-            for transform in transforms:
-                next_tensordict = transform._step(inputs, next_tensordict)
-        finally:
-            for key, value in saved:
-                if value is None:
-                    inputs.pop(key, None)
-                else:
-                    set_entry(inputs, key, value)
-        return next_tensordict
-
     def _step(self, tensordict):
-        lean = self._lean()
-        if lean is None:
-            next_tensordict = super()._step(tensordict)
-            self.__dict__["_root"] = next_tensordict  # the next root's entries, for get_state
-            return next_tensordict
-        if "_step" in entries(tensordict):
-            return super()._step(tensordict)
-        return self._lean_step(lean, tensordict)
+        next_tensordict = super()._step(tensordict)
+        self._root = next_tensordict
+        return next_tensordict
 
     def _records_roots(self):
         """Whether this env keeps its next observations itself: over an env that can't give them
@@ -138,41 +69,19 @@ class TonicTransformedEnv(TransformedEnv):
     def _reset(self, tensordict=None, **kwargs):
         if not self._records_roots():
             return super()._reset(tensordict, **kwargs)
-        root = self.__dict__.pop("_restored_root", None)
+        root, self._restored_root = self._restored_root, None
         full = tensordict is None or tensordict.get("_reset", None) is None
         if root is None or not full:
             root = super()._reset(tensordict, **kwargs)
         if full:
-            self.__dict__["_root"] = root
+            self._root = root
         return root
 
     def reset(self, tensordict=None, **kwargs):
         root = super().reset(tensordict, **kwargs)
-        if "_root" in self.__dict__:  # (a partial reset's root: the finished envs' reset, the others' step)
-            self.__dict__["_root"] = root
+        if self._records_roots():  # (a partial reset's root: the finished envs' reset, the others' step)
+            self._root = root
         return root
-
-    def step(self, tensordict):
-        lean = self._lean()
-        if lean is None or not _plain(tensordict):
-            return super().step(tensordict)
-        set_next(tensordict, self._lean_step(lean, tensordict))
-        return tensordict
-
-    def _step_and_maybe_reset(self, tensordict):
-        lean = self._lean()
-        if lean is None or not _plain(tensordict):
-            return super()._step_and_maybe_reset(tensordict)
-        next_tensordict = self._lean_step(lean, tensordict)
-        set_next(tensordict, next_tensordict)
-        following = {key: value for key, value in entries(tensordict).items() if key not in _NOT_CARRIED}
-        outputs = entries(next_tensordict)
-        for key in lean[3]:
-            following[key] = outputs[key]
-        following = new_tensordict(following, lean[2])
-        if done_any(outputs["done"]):
-            following = self.maybe_reset(following)
-        return tensordict, following
 
     def _root_keys(self):
         return [*self.observation_spec.keys(True, True), *self.full_done_spec.keys(True, True),
@@ -186,7 +95,7 @@ class TonicTransformedEnv(TransformedEnv):
         state = {"kind": env_states.kind(base), "transforms": dict(self.transform.state_dict())}
         if self._records_roots():
             state["base"] = env_states.simulator_state(base)
-            root = self.__dict__.get("_root")
+            root = self._root
             state["root"] = None if root is None else root.select(*self._root_keys(), strict=False).clone().to_dict()
         else:
             state["base"] = base.get_state()
@@ -216,7 +125,7 @@ class TonicTransformedEnv(TransformedEnv):
         if self._records_roots():
             env_states.set_simulator_state(self.base_env, state["base"])
             root = state["root"] if continue_episodes else None  # (its "step_count" holds the counts)
-            self.__dict__["_restored_root"] = None if root is None else TensorDict(
+            self._restored_root = None if root is None else TensorDict(
                 root, batch_size=self.batch_size, device=self.device)
             return
         self.base_env.set_state(state["base"], continue_episodes=continue_episodes)
@@ -365,7 +274,7 @@ def wrap(env, terminal_timeouts=False, time_feature=False, max_episode_steps="de
         transforms.append(ActionRescale())
     if time_feature:
         transforms.append(TimeFeature(limit))
-    return TonicTransformedEnv(base, Compose(*given, *transforms))
+    return fast.lean(TonicTransformedEnv)(base, Compose(*given, *transforms))
 
 
 def _transforms(env):
@@ -391,6 +300,6 @@ def for_agents(env):
     if not needed and isinstance(env, TonicTransformedEnv):
         return env
     base, given = unwrap(env)
-    adapted = TonicTransformedEnv(base, Compose(*given, *needed))
+    adapted = fast.lean(TonicTransformedEnv)(base, Compose(*given, *needed))
     adapted.action_spec  # noqa: B018  (raises now, with ActionRescale's message, if unbounded)
     return adapted

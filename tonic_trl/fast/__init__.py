@@ -40,3 +40,29 @@ class enabled:  # noqa: N801 (used like torch.set_grad_enabled: a call and a con
     def __exit__(self, *exc):
         _state["enabled"] = self.previous
         return False
+
+
+# --- The collector and the env step (fast/collector.py, fast/env.py) -----------------------------
+
+def lean(cls):
+    """The class to build for `cls` (tonic_trl's env classes, TorchRL's `Collector`): `cls`
+    itself with the layer off; with it on, the fast layer's subclass of it where there is one
+    (a cheaper step, the same outputs), else `cls`. For A/B measurements, the environment
+    variable `TONIC_TRL_FAST_OFF` (comma-separated: `collector`, `env`) leaves out those modules."""
+    if not is_enabled():
+        return cls
+    from tonic_trl.fast import collector, env
+    off = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_OFF", "").split(",")}
+    lean_classes = {}
+    for name, module in (("env", env), ("collector", collector)):
+        if name not in off:
+            lean_classes.update(module.LEAN)
+    return lean_classes.get(cls, cls)
+
+
+def readable(cls):
+    """The readable class that `lean` gave `cls` for (an env's kind in its saved state is the
+    same with the layer on and off), else `cls`."""
+    while cls.__module__.startswith(__name__ + "."):
+        cls = cls.__bases__[0]
+    return cls

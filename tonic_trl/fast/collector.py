@@ -1,4 +1,5 @@
-"""`LeanCollector`: TorchRL's synchronous `Collector` with a lean per-step loop.
+"""`LeanCollector`: TorchRL's synchronous `Collector` with a lean per-step loop (the trainer's
+collector with the fast layer on, `fast.lean(Collector)`).
 
 On the path the trainer uses (policy and env on one device, no replay buffer, no
 trajectory ids, no random frames, no compiled policy, no interruptor), `rollout` runs
@@ -15,8 +16,8 @@ Python's cyclic garbage collector is paused during the steps: the collector keep
 step's TensorDicts alive until the stack, so the collections it triggers rescan them (and
 every few batches the whole heap) without finding garbage; a rollout leaves no cycles, and
 the garbage collector's previous state is restored after it.
-Every other configuration runs TorchRL's own `rollout`.
-Timings: benchmark/results/speed_ppo.md.
+Every other configuration runs TorchRL's own `rollout`. tests/test_collectors.py checks the
+batches against TorchRL's `Collector`; what it gains: benchmark/results/speed_ppo.md.
 """
 
 import gc
@@ -102,3 +103,6 @@ def stack_into(tensordicts, dim, out):
         else:
             return False
     return True
+
+
+LEAN = {Collector: LeanCollector}
