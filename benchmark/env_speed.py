@@ -17,7 +17,7 @@ Systems 1-4 step with `step_and_maybe_reset`, the loop a collector runs, on prec
   the layer's env step buys.
 - `--collect`: the trainer's collector (`fast.lean(Collector)`, PPO's policy) over system 1,
   frames of 1,000 steps, with the layer on, and with the layer on but TorchRL's own `Collector`
-  (`TONIC_TRL_FAST_OFF=collector`): what the lean collector buys.
+  (`TONIC_TRL_FAST_WITHOUT=collector`): what the lean collector buys.
 - `--other PATH`: systems 1 and 2 (and the collector with `--collect`) run from another
   tonic_trl checkout (e.g. the code before a change), for paired before/after ratios.
 `--clock cpu` times the process's CPU time instead of the wall clock (steadier on a shared
@@ -143,7 +143,7 @@ LAYER_OFF = {
 }
 COLLECT = {
     "collector, PPO policy, Gym 1 worker": ("collect", {}, None),
-    "collector, PPO policy, TorchRL's Collector": ("collect", {"TONIC_TRL_FAST_OFF": "collector"}, None),
+    "collector, PPO policy, TorchRL's Collector": ("collect", {"TONIC_TRL_FAST_WITHOUT": "collector"}, None),
 }
 
 

@@ -136,3 +136,83 @@ def test_stack_into_refuses_other_layouts(change):
     else:
         steps[0] = LazyStackedTensorDict(*steps[0].unbind(0))
     assert not stack_into(steps, 0, out)
+
+
+# ---------------------------------------------------------------------------
+# The fast layer's choice of collector, and the batches with the layer on and off
+
+
+def test_the_fast_layer_chooses_the_collector(monkeypatch):
+    from tonic_trl import fast
+    with fast.enabled(False):
+        assert fast.lean(Collector) is Collector
+    with fast.enabled(True):
+        assert fast.lean(Collector) is LeanCollector
+        monkeypatch.setenv("TONIC_TRL_FAST_WITHOUT", "collector")
+        assert fast.lean(Collector) is Collector  # (the A/B switch of benchmark/env_speed.py)
+        assert fast.lean(tonic_trl.envs.TonicEnv) is not tonic_trl.envs.TonicEnv
+
+
+@pytest.mark.parametrize("agent, environment", [
+    ((tonic_trl.agents.PPO, {}), lambda: distribute(lambda: Gym("Pendulum-v1", max_episode_steps=35), sequential=3)),
+    ((tonic_trl.agents.TD3, {"exploration": tonic_trl.explorations.NormalActionNoise(start_steps=30)}),
+     lambda: Gym("HalfCheetah-v5", max_episode_steps=40)),
+], ids=["PPO three workers", "TD3 one worker"])
+def test_batches_equal_with_the_fast_layer_on_and_off(agent, environment):
+    """The env, its transforms, the collector and the trainer's policy, each built as the layer
+    chooses them."""
+    agent = _checked(agent[0], **agent[1])
+    from tonic_trl import fast
+    batches = {}
+    for flag in (False, True):
+        with fast.enabled(flag):
+            batches[flag], collector = _batches(fast.lean(Collector), agent, environment, 3, 25)
+        assert (type(collector) is Collector) is (not flag)
+    assert any(batch["next", "done"].any() for batch in batches[True])
+    _assert_equal_batches(batches[False], batches[True])
+
+
+def _checked(agent_class, **options):
+    """An agent factory whose policy is the trainer's: the agent's own under its finite-action check."""
+    from tonic_trl.trainer import _FiniteActions
+
+    def build():
+        agent = agent_class(**options)
+        initialize = agent.initialize
+
+        def initialize_checked(*args, **kwargs):
+            initialize(*args, **kwargs)
+            agent.policy = _FiniteActions(agent.policy, "action")
+        agent.initialize = initialize_checked
+        return agent
+    return build
+
+
+def _break_stack_into(monkeypatch):
+    from tonic_trl.fast import collector as fast_collector
+    original = fast_collector.stack_into
+
+    def stack_into(tensordicts, dim, out):  # the steps in reverse order
+        return original(tensordicts[::-1], dim, out)
+    monkeypatch.setattr(fast_collector, "stack_into", stack_into)
+
+
+def _break_acting_call(monkeypatch):
+    from tonic_trl.trainer import _FiniteActions
+    monkeypatch.setattr(_FiniteActions, "rollout_call", lambda self: lambda tensordict: self(tensordict).apply(
+        lambda value: value * 0.5 if value.is_floating_point() else value))
+
+
+@pytest.mark.parametrize("mutation", [_break_stack_into, _break_acting_call])
+def test_a_broken_lean_collector_is_caught(mutation, monkeypatch):
+    """Mutation checks: the lean rollout's stack and acting call, broken on purpose, change the batches."""
+    from tonic_trl import fast
+    ppo = _checked(tonic_trl.agents.PPO)
+    environment = lambda: Gym("Pendulum-v1", max_episode_steps=30)  # noqa: E731
+    with fast.enabled(False):
+        expected, _ = _batches(fast.lean(Collector), ppo, environment, 2, 20)
+    mutation(monkeypatch)
+    with fast.enabled(True):
+        got, _ = _batches(fast.lean(Collector), ppo, environment, 2, 20)
+    with pytest.raises(AssertionError):
+        _assert_equal_batches(expected, got)

@@ -68,7 +68,7 @@ def compiled(function, compile=True):
     `fallback_random`, a process-wide setting), so compiled and eager runs draw the same
     noise and their losses agree to float tolerance."""
     import torch._inductor.config
-    torch._inductor.config.fallback_random = True
+    torch._inductor.config.fallback_random = True  # only once compiling: compiled code draws eager's noise
     mode = None if compile is True else compile
     function = torch.compile(function, mode=mode)
     if mode not in ("reduce-overhead", "max-autotune"):

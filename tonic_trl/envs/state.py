@@ -36,9 +36,10 @@ def own_state(env):
 
 
 def gym_env(env):
-    """The gymnasium env of a GymWrapper (GymEnv), else None."""
+    """The gymnasium env of a GymWrapper (GymEnv), else None (TorchRL's wrappers keep the env
+    they wrap as `_env`, the attribute their `_build_env` sets)."""
     from torchrl.envs.libs.gym import GymWrapper
-    return vars(env).get("_env") if isinstance(env, GymWrapper) else None
+    return env._env if isinstance(env, GymWrapper) else None
 
 
 def dm_control_env(env):
@@ -46,7 +47,7 @@ def dm_control_env(env):
     from torchrl.envs.libs.dm_control import DMControlWrapper
     if not isinstance(env, DMControlWrapper):
         return None
-    environment = vars(env).get("_env")
+    environment = env._env
     while not hasattr(environment, "_step_limit") and hasattr(environment, "_env"):  # pixels.Wrapper
         environment = environment._env
     return environment

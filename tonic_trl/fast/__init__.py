@@ -48,11 +48,12 @@ def lean(cls):
     """The class to build for `cls` (tonic_trl's env classes, TorchRL's `Collector`): `cls`
     itself with the layer off; with it on, the fast layer's subclass of it where there is one
     (a cheaper step, the same outputs), else `cls`. For A/B measurements, the environment
-    variable `TONIC_TRL_FAST_OFF` (comma-separated: `collector`, `env`) leaves out those modules."""
+    variable `TONIC_TRL_FAST_WITHOUT` (comma-separated, among them `collector`, `env`) leaves
+    out those modules."""
     if not is_enabled():
         return cls
     from tonic_trl.fast import collector, env
-    off = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_OFF", "").split(",")}
+    off = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_WITHOUT", "").split(",")}
     lean_classes = {}
     for name, module in (("env", env), ("collector", collector)):
         if name not in off:
