@@ -189,6 +189,7 @@ def main():
         loads.append(os.getloadavg()[0])
         for name, spec in systems.items():
             results[name].append(measure(*spec, arguments))
+            print(f"{name}: {results[name][-1]['rate'] / results[name][-1]['raw']:.2f}", file=sys.stderr, flush=True)
     per = " per CPU s" if arguments.clock == "cpu" else ""
     print(f"{arguments.rounds} rounds of {arguments.steps} steps, clock {arguments.clock}, grad mode "
           f"{arguments.grad_mode}; 1-minute load average at each round's start: "

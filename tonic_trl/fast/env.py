@@ -112,7 +112,7 @@ class _Count:
         array = array + 1
         count = torch.from_numpy(array)
         _set(next_tensordict, "step_count", count)
-        transform._last = self.last = count
+        transform.__dict__["_last"] = self.last = count  # (without nn.Module's __setattr__)
         self.last_array = array
         limit = transform.max_steps
         if limit is None:
