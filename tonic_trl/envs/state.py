@@ -20,6 +20,7 @@ what it lacks.
 
 from torchrl.envs import ParallelEnv, SerialEnv, TransformedEnv
 
+from tonic_trl import fast
 from tonic_trl.envs.control_suite import control_state, set_control_state
 from tonic_trl.envs.workers import env_state, set_env_state
 
@@ -35,9 +36,10 @@ def own_state(env):
 
 
 def gym_env(env):
-    """The gymnasium env of a GymWrapper (GymEnv), else None."""
+    """The gymnasium env of a GymWrapper (GymEnv), else None (TorchRL's wrappers keep the env
+    they wrap as `_env`, the attribute their `_build_env` sets)."""
     from torchrl.envs.libs.gym import GymWrapper
-    return vars(env).get("_env") if isinstance(env, GymWrapper) else None
+    return env._env if isinstance(env, GymWrapper) else None
 
 
 def dm_control_env(env):
@@ -45,7 +47,7 @@ def dm_control_env(env):
     from torchrl.envs.libs.dm_control import DMControlWrapper
     if not isinstance(env, DMControlWrapper):
         return None
-    environment = vars(env).get("_env")
+    environment = env._env
     while not hasattr(environment, "_step_limit") and hasattr(environment, "_env"):  # pixels.Wrapper
         environment = environment._env
     return environment
@@ -74,7 +76,7 @@ def kind(env):
     """What state `simulator_state(env)` gives, as a name (e.g. "GymEnv", "SerialEnv[GymEnv, GymEnv]"):
     a state restores only onto an env of the same kind."""
     if own_state(env):
-        return type(env).__name__
+        return fast.readable(type(env)).__name__
     if gym_env(env) is not None:
         return "GymEnv"
     if dm_control_env(env) is not None:
