@@ -119,6 +119,9 @@ class Timeouts(StepCounter):
         if self.max_steps is None:
             return next_tensordict
         truncated = get_entry(next_tensordict, "truncated")
+        if truncated is None:  # a base env without the flag (e.g. TorchRL's PendulumEnv)
+            truncated = torch.zeros_like(get_entry(next_tensordict, "done"))
+            set_entry(next_tensordict, "truncated", truncated)
         truncated_array = numpy_view(truncated) if array is not None else None
         if truncated_array is not None:
             if array.size == 1:  # one env: Python scalars (a numpy reduction costs more)
@@ -154,6 +157,9 @@ class Timeouts(StepCounter):
             else:
                 counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
         self.__dict__["_restored"] = None
+        if self.max_steps is not None and tensordict_reset.get("truncated", None) is None:
+            # a base env without the flag (e.g. TorchRL's PendulumEnv): no reset is truncated
+            tensordict_reset.set("truncated", torch.zeros_like(tensordict_reset.get("done")))
         tensordict_reset.set("step_count", counts)
         self.__dict__["_last"], self.__dict__["_last_array"] = counts, numpy_view(counts)
         return tensordict_reset

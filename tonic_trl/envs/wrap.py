@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical, Composite, OneHot
-from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv, UnsqueezeTransform
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 from tonic_trl.envs import state as env_states
@@ -316,7 +316,16 @@ def adapters(env, observation_keys=None):
         if given is None:
             keys = [key for key, spec in observation_spec.items(True, True)
                     if not isinstance(spec, Composite) and spec.dtype.is_floating_point]
-            transforms.append(CatTensors(in_keys=keys, out_key="observation", del_keys=True))
+            # Entries without a feature dimension (a scalar per env, e.g. PendulumEnv's "th") are
+            # concatenated from copies with one; the entries themselves stay, as a stateless env
+            # reads them back at its next step.
+            scalars = [key for key in keys if observation_spec[key].shape == env.batch_size]
+            features = {key: "_feature_" + "_".join((key,) if isinstance(key, str) else key) for key in scalars}
+            if scalars:
+                transforms.append(UnsqueezeTransform(-1, in_keys=scalars, out_keys=list(features.values())))
+            keys = [features.get(key, key) for key in keys]
+            state = set(env.state_spec.keys(True, True))
+            transforms.append(CatTensors(in_keys=keys, out_key="observation", del_keys=not state.intersection(keys)))
         double = any(spec.dtype == torch.float64 for spec in observation_spec.values(True, True))
         doubles = ["observation"] if double else []
     action_double = env.action_spec.dtype == torch.float64
