@@ -1,5 +1,6 @@
 """Tests of the replays' Buffer: n-step returns (by hand and against Tonic's per-step loop),
-the update schedule, uniform sampling (Tonic's draws), state; prioritized sampling (the
+the update schedule, uniform sampling (Tonic's draws), state, every off-policy loss's in_keys
+in a sampled batch; prioritized sampling (the
 torch segment trees against brute force, frequencies, importance weights, priorities from
 TD errors, state)."""
 
@@ -12,6 +13,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+
+from tonic_trl import agents, losses
 from tonic_trl.replays import Buffer, PrioritizedSampler
 from tonic_trl.replays.prioritized import MinTree, SumTree
 
@@ -184,7 +188,7 @@ def test_uniform_sampling_is_tonics_flat_draw_through_torchrls_sampler():
     assert phase.shape == (3, 7) and "priority_weight" not in phase.keys()
     assert torch.equal(phase["index"].reshape(-1), expected)
     flat = stored(buffer).reshape(-1)  # row-major: flat index = row * W + worker
-    assert (phase.exclude("index").reshape(-1) == flat[expected]).all()
+    assert (phase.exclude("index", ("next", "terminated")).reshape(-1) == flat[expected]).all()  # (terminated: derived)
     assert torch.equal(phase["observation"][..., 0].reshape(-1), (expected // 2).float())
     again = Buffer(size=100, batch_iterations=3, batch_size=7)
     again.initialize(5)
@@ -209,6 +213,56 @@ def test_a_checkpoint_from_before_the_torchrl_writer_loads():
         part.extend(hand_example()[:, 7:])
     assert (stored(restored) == stored(buffer)).all()
     assert stored(buffer, "observation")[0].tolist() == [6, 7, 2, 3, 4, 5]
+
+
+OFF_POLICY = {"DDPG": agents.DDPG, "TD3": agents.TD3, "SAC": agents.SAC, "D4PG": agents.D4PG, "TD4": agents.TD4,
+              "MPO": agents.MPO, "DQN": agents.DQN, "DecQN": agents.DecQN}
+
+
+def episodes(actions, workers=2, steps=40, seed=0):
+    """A collector batch [W, T] with terminations at t=5, 21 (worker 0) and 9 (worker 1), a
+    timeout at t=30 (worker 0); `actions`: indices of that many actions, or (size,) continuous."""
+    g = torch.Generator().manual_seed(seed)
+    terminated = torch.zeros(workers, steps, 1, dtype=torch.bool)
+    truncated = torch.zeros_like(terminated)
+    terminated[0, 5] = terminated[0, 21] = terminated[1, 9] = True
+    truncated[0, 30] = True
+    action = (torch.randint(actions, (workers, steps), generator=g) if isinstance(actions, int)
+              else torch.rand(workers, steps, *actions, generator=g) * 2 - 1)
+    return batch(torch.randn(workers, steps, 3, generator=g), action, torch.randn(workers, steps, 3, generator=g),
+                 torch.randn(workers, steps, 1, generator=g), terminated, truncated)
+
+
+@pytest.mark.parametrize("return_steps", ["the agent's", 1])
+@pytest.mark.parametrize("name", OFF_POLICY)
+def test_a_sampled_batch_holds_every_key_of_its_agents_loss_and_gives_the_same_loss(name, return_steps):
+    """("next", "terminated") is the n-step window's termination (losses.MultiStep's, computed
+    from the raw steps); the loss of exactly its in_keys is the batch's, bit for bit, where the
+    discount is gamma (1 - terminated); an n-step batch also needs its ("next", "discount")."""
+    agent = OFF_POLICY[name]() if return_steps != 1 else OFF_POLICY[name](replay=Buffer(return_steps=1))
+    discrete = name == "DQN"
+    agent.initialize(Composite(observation=Unbounded((3,))), Categorical(4) if discrete else Bounded(-1.0, 1.0, (2,)),
+                     seed=0)
+    replay, loss = agent.replay, agent.loss
+    data = episodes(4 if discrete else (2,))
+    replay.extend(data)
+    sample = next(replay.batches())
+    index = sample["index"]
+    windows = losses.MultiStep(replay.discount_factor, replay.return_steps)(data)[index % 2, index // 2]
+    assert sample["next", "terminated"].any() and not sample["next", "terminated"].all()
+    assert torch.equal(sample["next", "terminated"], windows["next", "terminated"])
+    torch.testing.assert_close(sample["next", "discount"], windows["next", "discount"], rtol=1e-6, atol=0)
+    read = [*loss.in_keys, *([("next", "discount")] if replay.return_steps > 1 else [])]
+
+    def run(part):
+        torch.manual_seed(1)
+        return loss(part)
+
+    expected, output = run(sample.clone()), run(sample.select(*read))
+    keys = [key for key in expected.keys() if key.startswith("loss_")]
+    assert keys and keys == [key for key in output.keys() if key.startswith("loss_")]
+    for key in keys:
+        assert torch.equal(output[key], expected[key]), key
 
 
 # ---------------------------------------------------------------------------
@@ -267,7 +321,8 @@ def test_prioritized_sampling_follows_the_priorities_and_its_weights_are_torchrl
     assert (frequency - p / p.sum()).abs().max() < 0.01 and frequency[::4].sum() == 0
     # TorchRL's importance weights: (N P(i))^-beta / max_j (N P(j))^-beta = (p_i / min_j p_j)^-beta.
     assert torch.allclose(weight.double(), (p[index] / p.min()) ** -beta, rtol=1e-5)
-    assert (phase.exclude("index", "priority_weight").reshape(-1) == stored(buffer).reshape(-1)[index]).all()
+    drawn = phase.exclude("index", "priority_weight", ("next", "terminated"))  # (terminated: derived)
+    assert (drawn.reshape(-1) == stored(buffer).reshape(-1)[index]).all()
 
 
 def test_update_priority_sets_the_sampled_transitions_priorities_from_their_td_errors():

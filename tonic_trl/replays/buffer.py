@@ -20,7 +20,10 @@ Sampling draws flat indices in [0, len(buffer)): uniformly with replacement by d
 `Buffer(sampler=replays.PrioritizedSampler(int(1e6), alpha=0.6, beta=0.4))`. Batches
 carry "index" (the storage indices drawn) and, from a prioritized sampler,
 "priority_weight" (the importance weights); `update_priority(batch)` sets the priorities
-of a batch's transitions from its "td_error".
+of a batch's transitions from its "td_error". They also carry ("next", "terminated"), which
+TorchRL's losses list in their in_keys: what the discount implies, discount == 0 (whether
+the k steps reached a termination; with discount_factor = 0, True, which bootstraps
+nothing either). The losses read the discount where a batch has it.
 """
 
 import copy
@@ -172,8 +175,7 @@ class Buffer:
         sampler (uniform: Tonic's draws, in one gather). A prioritized sampler draws them all
         from the priorities at the start of the phase: use `batches()` to draw each batch
         after the previous one's `update_priority`, as in the PER paper."""
-        return self.replay_buffer.sample(self.batch_iterations * self.batch_size).view(
-            self.batch_iterations, self.batch_size)
+        return self._sampled(self.batch_iterations * self.batch_size).view(self.batch_iterations, self.batch_size)
 
     def batches(self):
         """The phase's `batch_iterations` batches of `batch_size`. A prioritized sampler draws
@@ -181,9 +183,15 @@ class Buffer:
         draws the phase at once (`phase()`: the same draws, one gather instead of 50)."""
         if isinstance(self.replay_buffer.sampler, PrioritizedSampler):
             for _ in range(self.batch_iterations):
-                yield self.replay_buffer.sample(self.batch_size)
+                yield self._sampled(self.batch_size)
         else:
             yield from self.phase().unbind(0)
+
+    def _sampled(self, size):
+        batch = self.replay_buffer.sample(size)
+        following = batch.get("next")
+        following.set("terminated", following.get("discount") == 0)  # (see the module docstring)
+        return batch
 
     def update_priority(self, batch):
         """Sets the priorities of a sampled batch's transitions ("index") from its "td_error"
