@@ -192,3 +192,47 @@ def test_dm_control_through_wrap_trains(capsys):
     rows = read_log(os.path.join("dmc-cartpole-swingup", "NormalRandom", "0"))
     assert column(rows, "test/episode_length/mean") == [100]
     assert column(rows, "train/episodes") == [2]
+
+
+def test_torchrls_stateless_pendulumenv_through_wrap_steps_as_the_raw_env():
+    """PendulumEnv has scalar observation entries (th, thdot, params/*: no feature dimension) and
+    reads them back from the root at each step (its state spec): the concatenated observation
+    holds them all, and the wrapped env's steps are the raw env's on the same states."""
+    from torchrl.envs import PendulumEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from tonic_trl.envs import wrap
+    raw, env = PendulumEnv(), wrap(PendulumEnv(), max_episode_steps=20)
+    check_env_specs(env)
+    assert env.observation_spec["observation"].shape == (8,)  # params (6), th, thdot, in CatTensors' order
+    generator = torch.Generator().manual_seed(0)
+    root = env.reset()
+    for step in range(25):
+        action = torch.rand(1, generator=generator) * 2 - 1
+        state = root.select("th", "thdot", "params").clone()
+        expected = raw.step(state.set("action", action * 2.0))["next"]  # ActionRescale: [-1, 1] to [-2, 2]
+        root.set("action", action)
+        root, following = env.step_and_maybe_reset(root)
+        observation = root["next", "observation"]
+        assert torch.equal(observation[-2:], torch.stack([expected["th"], expected["thdot"]]))
+        assert torch.equal(root["next", "reward"], expected["reward"])
+        assert bool(root["next", "truncated"]) == (step == 19) and not root["next", "terminated"]
+        root = following
+    assert root["step_count"].item() == 5  # a new episode after the limit
+
+
+def test_td3_trains_on_torchrls_pendulumenv_wrapped_or_not(capsys):
+    wrapped = "tonic_trl.envs.wrap(torchrl.envs.PendulumEnv(), max_episode_steps=100)"
+    run_ok(capsys, argv(agent=TD3.replace("300", "100"), env=wrapped,
+                        trainer_=trainer(steps=300, epoch_steps=100, save_steps=300)))
+    rows = read_log(os.path.join("PendulumEnv", "TD3", "0"))
+    assert column(rows, "train/steps") == [100, 200, 300]
+    assert column(rows, "test/episode_length/mean") == [100] * 3
+    assert column(rows, "train/episodes") == [1, 2, 3]
+    assert np.isfinite(column(rows, "test/episode_score/mean")).all()
+    # Unwrapped (for_agents: its adapters and ActionRescale): PendulumEnv ends no episode, so no
+    # test episodes here.
+    run_ok(capsys, argv(agent=TD3.replace("300", "100"), env="torchrl.envs.PendulumEnv()", name="raw",
+                        trainer_=trainer(steps=200, epoch_steps=200, save_steps=200, test_episodes=0)))
+    rows = read_log(os.path.join("PendulumEnv", "raw", "0"))
+    assert column(rows, "train/steps") == [200] and column(rows, "train/episodes") == [0]
