@@ -132,8 +132,11 @@ def _leaves(state):
         yield state
 
 
-# The whole loop (train, checkpoint, resume, play) with --device cpu, one agent per family.
-@pytest.mark.parametrize("agent", ["NormalRandom", "PPO", "TD3", "SAC"])
+# The whole loop (train, checkpoint, resume, play) with --device cpu, one agent per family. PPO
+# and SAC are slow: their exact resume is test_resume_matrix's, their placement on the device
+# test_every_tensor_an_agent_creates_is_on_its_device's, the --device records TD3's here.
+@pytest.mark.parametrize("agent", ["NormalRandom", pytest.param("PPO", marks=pytest.mark.slow), "TD3",
+                                   pytest.param("SAC", marks=pytest.mark.slow)])
 def test_whole_loop_with_an_explicit_cpu_device(in_tmp_path, monkeypatch, agent):
     import test_resume_matrix
     monkeypatch.setattr(test_resume_matrix, "flags", lambda *arguments: [*flags(*arguments), "--device", "cpu"])
