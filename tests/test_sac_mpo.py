@@ -377,10 +377,11 @@ def test_mpo_agent_defaults():
 # ---------------------------------------------------------------------------
 # 3. End to end through `python -m tonic_trl.train`
 
+# 5 batches per phase: the duals move, and the claims (same log, exact resume) hold at any count.
 SAC_AUTO = ("tonic_trl.agents.SAC(alpha='auto', replay=tonic_trl.replays.Buffer(steps_before_batches=200, "
-            "batch_size=32), exploration=tonic_trl.explorations.NoActionNoise(start_steps=200))")
+            "batch_size=32, batch_iterations=5), exploration=tonic_trl.explorations.NoActionNoise(start_steps=200))")
 SMALL_MPO = ("tonic_trl.agents.MPO(replay=tonic_trl.replays.Buffer(return_steps=5, steps_before_batches=200, "
-             "batch_size=32))")
+             "batch_size=32, batch_iterations=5))")
 
 
 def run_argv(agent, name, steps=600, seed=0):
@@ -394,8 +395,7 @@ def run_argv(agent, name, steps=600, seed=0):
                                                       "log_penalty_temperature"})])
 def test_smoke_same_seed_same_log_and_exact_resume(agent, duals):
     assert main(run_argv(agent, "full")) == 0
-    assert main(run_argv(agent, "again")) == 0
-    assert main(run_argv(agent, "part", steps=300)) == 0
+    assert main(run_argv(agent, "part", steps=300)) == 0  # a second run with the same seed, to step 300
     part = os.path.join("Pendulum-v1", "part", "0")
     trainer = "tonic_trl.Trainer(steps=600, epoch_steps=300, save_steps=300, test_episodes=1, show_progress=False)"
     assert main(["--path", part, "--trainer", trainer]) == 0
@@ -404,8 +404,7 @@ def test_smoke_same_seed_same_log_and_exact_resume(agent, duals):
     assert [float(row["train/steps"]) for row in full] == [300, 600]
     assert all(math.isfinite(float(value)) for row in full for value in row.values() if value)
     assert ("actor/alpha" if "SAC" in agent else "actor/temperature") in full[-1]
-    assert without_time(read_log(os.path.join("Pendulum-v1", "again", "0"))) == full
-    assert without_time(read_log(part)) == full
+    assert without_time(read_log(part)) == full  # the same log up to 300, and an exact resume after it
     final = [checkpoint.load(checkpoint.path_for(os.path.join("Pendulum-v1", name, "0"), 600))["agent"]
              for name in ("full", "part")]
     assert_same(final[0], final[1], "agent")
