@@ -341,7 +341,8 @@ def test_update_counts_in_one_phase(agent_class, expected):
 
 
 def short(agent, extra=""):
-    return (f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Buffer(size=20000, batch_size=32, "
+    """A small replay: 5 batches of 32 per phase (the runs check what holds at any count)."""
+    return (f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Buffer(size=20000, batch_size=32, batch_iterations=5, "
             f"steps_before_batches=300{extra}), exploration=tonic_trl.explorations.NormalActionNoise(start_steps=300))")
 
 
@@ -370,7 +371,7 @@ def test_control_suite_smoke_run(in_tmp_path):
 
 
 def test_same_seed_same_log(in_tmp_path):
-    arguments = ["--agent", short("TD3", ", return_steps=3, batch_iterations=5"), "--environment", PENDULUM,
+    arguments = ["--agent", short("TD3", ", return_steps=3"), "--environment", PENDULUM,
                  "--trainer", trainer(800, epoch_steps=400)]
     for name in ("first", "second"):
         assert main([*arguments, "--name", name]) == 0
@@ -382,7 +383,7 @@ def test_same_seed_same_log(in_tmp_path):
 
 
 def test_exact_resume_td3_with_its_replay(in_tmp_path):
-    agent = short("TD3", ", return_steps=3, batch_iterations=5")  # the n-step tail is part of the state too
+    agent = short("TD3", ", return_steps=3")  # the n-step tail is part of the state too
     assert main(["--agent", agent, "--environment", PENDULUM, "--trainer", trainer(1000, 500), "--name", "full"]) == 0
     assert main(["--agent", agent, "--environment", PENDULUM, "--trainer", trainer(500, 500), "--name", "part"]) == 0
     part = os.path.join("Pendulum-v1", "part", "0")

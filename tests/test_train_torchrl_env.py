@@ -21,7 +21,8 @@ from tonic_trl import checkpoint, play
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 
 WRAPPED = "tonic_trl.envs.wrap(torchrl.envs.GymEnv('Pendulum-v1'))"
-TD3 = ("tonic_trl.agents.TD3(replay=tonic_trl.replays.Buffer(steps_before_batches=300, batch_size=32), "
+TD3 = ("tonic_trl.agents.TD3(replay=tonic_trl.replays.Buffer(steps_before_batches=300, batch_size=32, "
+       "batch_iterations=5), "
        "exploration=tonic_trl.explorations.NormalActionNoise(start_steps=300))")
 
 
