@@ -93,10 +93,10 @@ def initialized(agent, observation_size=3, action_size=2, workers=2, seed=0):
     return agent
 
 
-def run_argv(agent, steps=2000, save_steps=1000, seed=0, name=None, size=500, **flags):
+def run_argv(agent, steps=2000, save_steps=1000, seed=0, name=None, size=500, epoch_steps=1000, **flags):
     arguments = ["--agent", f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Segment(size={size}))",
                  "--environment", PENDULUM, "--seed", str(seed), "--trainer",
-                 f"tonic_trl.Trainer(steps={steps}, epoch_steps=1000, save_steps={save_steps}, "
+                 f"tonic_trl.Trainer(steps={steps}, epoch_steps={epoch_steps}, save_steps={save_steps}, "
                  "test_episodes=1, show_progress=False)"]
     if name:
         arguments += ["--name", name]
@@ -581,18 +581,20 @@ def test_trpo_no_step_without_gradient():
 
 @pytest.mark.parametrize("agent", ["A2C", "PPO", "TRPO"])
 def test_smoke_and_same_seed_same_log(agent, tmp_path, monkeypatch):
-    assert main(run_argv(agent)) == 0
+    def short(**options):  # 1,000 steps, 4 updates on segments of 250
+        return run_argv(agent, steps=1000, save_steps=1000, size=250, epoch_steps=500, **options)
+    assert main(short()) == 0
     path = os.path.join("Pendulum-v1", agent, "0")
     rows = read_log(path)
-    assert [float(row["train/steps"]) for row in rows] == [1000, 2000]
+    assert [float(row["train/steps"]) for row in rows] == [500, 1000]
     assert float(rows[-1]["critic/iterations"]) == 80
     assert all(np.isfinite(float(value)) for row in rows for value in row.values() if value)
     (tmp_path / "again").mkdir()
     monkeypatch.chdir(tmp_path / "again")
-    assert main(run_argv(agent)) == 0
+    assert main(short()) == 0
     assert without_time(read_log(path)) == without_time(rows)
     # Another seed learns something else.
-    assert main(run_argv(agent, seed=1)) == 0
+    assert main(short(seed=1)) == 0
     other = read_log(os.path.join("Pendulum-v1", agent, "1"))
     assert other[-1]["critic/loss"] != rows[-1]["critic/loss"]
 
