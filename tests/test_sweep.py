@@ -305,9 +305,10 @@ ray.shutdown()
 RAY_LOCAL_ONLY = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def ray_head():
-    """A local Ray instance (2 CPUs, no dashboard, on 127.0.0.1) in a process of its own;
+    """A local Ray instance (2 CPUs, no dashboard, on 127.0.0.1) in a process of its own, shared
+    by the Ray tests (a start costs seconds of CPU; a killed task's worker is Ray's to replace);
     shut down by closing its stdin, killed (its process group only) if it does not stop."""
     pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths have a length limit
