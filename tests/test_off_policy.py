@@ -341,7 +341,8 @@ def test_update_counts_in_one_phase(agent_class, expected):
 
 
 def short(agent, extra=""):
-    return (f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Buffer(size=20000, batch_size=32, "
+    """A small replay: 5 batches of 32 per phase (the runs check what holds at any count)."""
+    return (f"tonic_trl.agents.{agent}(replay=tonic_trl.replays.Buffer(size=20000, batch_size=32, batch_iterations=5, "
             f"steps_before_batches=300{extra}), exploration=tonic_trl.explorations.NormalActionNoise(start_steps=300))")
 
 

@@ -78,7 +78,10 @@ class Timeouts(StepCounter):
             terminated = next_tensordict.get("terminated")
             if self.terminal:
                 terminated = terminated | timeout
-            truncated = (next_tensordict.get("truncated") | timeout) & ~terminated  # never both
+            truncated = next_tensordict.get("truncated", None)
+            if truncated is None:  # a base env without the flag (e.g. TorchRL's PendulumEnv)
+                truncated = torch.zeros_like(terminated)
+            truncated = (truncated | timeout) & ~terminated  # never both
             next_tensordict.set("terminated", terminated)
             next_tensordict.set("truncated", truncated)
             next_tensordict.set("done", terminated | truncated)
@@ -98,6 +101,9 @@ class Timeouts(StepCounter):
             else:
                 counts = torch.where(reset.reshape(shape), 0, previous)  # only the finished restart
         self._restored = None
+        if self.max_steps is not None and tensordict_reset.get("truncated", None) is None:
+            # a base env without the flag (e.g. TorchRL's PendulumEnv): no reset is truncated
+            tensordict_reset.set("truncated", torch.zeros_like(tensordict_reset.get("done")))
         tensordict_reset.set("step_count", counts)
         self._last = counts
         return tensordict_reset
