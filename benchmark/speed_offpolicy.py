@@ -39,6 +39,10 @@ Systems:
 - tonic_trl-other (with `--other PATH`): the tonic_trl system run from another checkout,
   e.g. an older commit's (`git worktree add /tmp/520db25 520db25`), for paired before/after
   ratios.
+- tonic_trl-fast-off, tonic_trl-without-calls, tonic_trl-without-adam: the tonic_trl system
+  with the fast layer off (`TONIC_TRL_FAST=0`), or without one of its tricks
+  (`TONIC_TRL_FAST_WITHOUT=calls` / `adam`), for the A/B of what the layer and each trick buy.
+  The per-round CPU-time ratios of each tonic_trl variant to tonic_trl are printed after the table.
 """
 
 import argparse
@@ -442,13 +446,23 @@ SYSTEMS = {
 }
 
 
+LAYER = {"tonic_trl-fast-off": {"TONIC_TRL_FAST": "0"},  # the tonic_trl system, the fast layer off or in part
+         "tonic_trl-without-calls": {"TONIC_TRL_FAST_WITHOUT": "calls"},
+         "tonic_trl-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"}}
+
+
 def measure(algorithm, system, threads, other=None):
     """One system in a fresh process with `threads` threads; returns its rates. "tonic_trl-other"
-    is the tonic_trl system with `other` first on PYTHONPATH (e.g. an older checkout)."""
+    is the tonic_trl system with `other` first on PYTHONPATH (e.g. an older checkout); the
+    `LAYER` systems are the tonic_trl system with their environment variables."""
     environment = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    environment.pop("TONIC_TRL_FAST", None), environment.pop("TONIC_TRL_FAST_WITHOUT", None)
     if system == "tonic_trl-other":  # the rest of PYTHONPATH stays (e.g. pinned simulator versions)
         system = "tonic_trl"
         environment["PYTHONPATH"] = os.pathsep.join([other, *filter(None, [environment.get("PYTHONPATH")])])
+    elif system in LAYER:
+        environment.update(LAYER[system])
+        system = "tonic_trl"
     output = subprocess.run([sys.executable, __file__, "--algorithm", algorithm, "--child", system,
                              "--threads", str(threads)], env=environment, capture_output=True, text=True, check=True)
     return json.loads(output.stdout.strip().splitlines()[-1])
@@ -474,6 +488,13 @@ def table(results, threads, rounds):
         for system in results:
             ratios = sorted(mine["wall"] / theirs["wall"] for mine, theirs in zip(results[system], results["sb3"]))
             lines.append(f"- {system}: {statistics.median(ratios):.2f} [{ratios[0]:.2f}, {ratios[-1]:.2f}]")
+    variants = [system for system in results if system.startswith("tonic_trl-") and "tonic_trl" in results]
+    if variants:  # paired within each round
+        lines += ["", "Per-round ratios to tonic_trl, steps per CPU second (wall-clock in brackets):"]
+        for system in variants:
+            rounds = ", ".join(f"{mine['cpu'] / base['cpu']:.3f} ({mine['wall'] / base['wall']:.3f})"
+                               for mine, base in zip(results[system], results["tonic_trl"]))
+            lines.append(f"- {system}: {rounds}")
     return "\n".join(lines)
 
 
@@ -491,7 +512,7 @@ def main():
         print(json.dumps(SYSTEMS[args.algorithm][args.child]()))
         return
     systems = args.systems.split(",") if args.systems else list(SYSTEMS[args.algorithm])
-    known = list(SYSTEMS[args.algorithm]) + (["tonic_trl-other"] if args.other else [])
+    known = list(SYSTEMS[args.algorithm]) + list(LAYER) + (["tonic_trl-other"] if args.other else [])
     unknown = [system for system in systems if system not in known]
     if unknown:
         parser.error(f"unknown {args.algorithm} system(s) {', '.join(unknown)}; "

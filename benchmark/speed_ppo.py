@@ -18,6 +18,9 @@ Systems (all on one thread, torch.set_num_threads(1)):
 
 - tonic_trl-80-other (with `--other PATH`): tonic_trl-80 run from another checkout (e.g. the
   code before a change), for paired before/after ratios.
+- tonic_trl-80-fast-off, tonic_trl-80-without-calls, tonic_trl-80-without-adam: tonic_trl-80
+  with the fast layer off (`TONIC_TRL_FAST=0`) or without one of its tricks
+  (`TONIC_TRL_FAST_WITHOUT=calls` / `adam`): what the layer and each trick buy.
 
 Each measurement runs in a fresh process; the systems are interleaved (A B C D D C B A
 ...) and the table shows medians over rounds, so machine noise hits all of them alike. Wall
@@ -38,6 +41,9 @@ import time
 SEGMENT = 4096
 SYSTEMS = ("tonic_trl", "tonic_trl-80", "sb3", "pure_torch")
 OTHER = "tonic_trl-80-other"  # tonic_trl-80 run from the checkout given with --other
+LAYER = {"tonic_trl-80-fast-off": {"TONIC_TRL_FAST": "0"},  # tonic_trl-80, the fast layer off or in part
+         "tonic_trl-80-without-calls": {"TONIC_TRL_FAST_WITHOUT": "calls"},
+         "tonic_trl-80-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"}}
 
 
 def steady(result):
@@ -257,7 +263,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--segments", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=SYSTEMS + (OTHER,))
+    parser.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=SYSTEMS + (OTHER, *LAYER))
     parser.add_argument("--other", help=f"a tonic_trl checkout run as the system {OTHER} (tonic_trl-80's "
                                         "workload with that code), for paired before/after ratios")
     parser.add_argument("--output", help="also write the markdown table here")
@@ -273,6 +279,7 @@ def main():
         parser.error(f"{OTHER} needs --other PATH")
 
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    environment.pop("TONIC_TRL_FAST", None), environment.pop("TONIC_TRL_FAST_WITHOUT", None)
     results = {system: [] for system in args.systems}
     for round_index in range(args.rounds):
         # The order alternates between rounds, so that no system always runs after the same one.
@@ -282,6 +289,8 @@ def main():
                 # The checkout goes first on PYTHONPATH; the rest stays (e.g. pinned simulator versions).
                 path = os.pathsep.join([os.path.abspath(args.other), *filter(None, [environment.get("PYTHONPATH")])])
                 one, env = "tonic_trl-80", dict(environment, PYTHONPATH=path)
+            elif system in LAYER:
+                one, env = "tonic_trl-80", dict(environment, **LAYER[system])
             output = subprocess.run([sys.executable, __file__, "--one", one, "--segments", str(args.segments),
                                      "--seed", str(round_index)], env=env, check=True,
                                     capture_output=True, text=True).stdout
@@ -297,7 +306,7 @@ def main():
 
     rates = {system: statistics.median(r["steps"] / r["seconds"] for r in results[system]) for system in results}
     cpu_rates = {system: statistics.median(r["steps"] / r["cpu"] for r in results[system]) for system in results}
-    references = [system for system in ("sb3", "pure_torch", OTHER) if system in rates]
+    references = [system for system in ("sb3", "pure_torch", OTHER, *LAYER) if system in rates]
     lines = ["| system | env steps/s | " + " | ".join(f"vs {other}" for other in references)
              + " | steps per CPU s | " + " | ".join(f"vs {other}" for other in references)
              + " | collect s | collect CPU s | update s | actor iterations per update |",

@@ -1,7 +1,8 @@
-"""models.direct: our networks called directly give the module calls' values bit for bit,
-and every module with hooks (or any module under global hooks) is still called as a module;
-the actors' and the trainer's `rollout_call` built on it; the off-policy losses' direct
-scope (`OffPolicyLoss.direct_calls`)."""
+"""fast.calls: our networks' flattened calls give the module calls' values bit for bit (and a
+broken flattening does not), and every module with hooks (or any module under global hooks,
+or of an unknown library) is still called as a module; the acting calls of the actors,
+explorations and the trainer's check built on them; a loss in the fast layer's update scope
+(`fast.update`) against the loss outside it."""
 
 import pytest
 import torch
@@ -13,7 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from tonic_trl import agents, models, normalizers
-from tonic_trl.models import direct
+from tonic_trl.fast import calls as fast_calls, update as fast_update
 from tonic_trl.trainer import _FiniteActions
 
 
@@ -51,7 +52,34 @@ def test_direct_call_equals_module_call(name, grad):
     network = _networks()[name]
     observations = torch.randn(7, 5) * 4
     with torch.set_grad_enabled(grad):
-        assert _equal(direct.direct(network)(observations), network(observations))
+        assert _equal(fast_calls.flattened(network)(observations), network(observations))
+
+
+def test_a_broken_flattening_is_caught(monkeypatch):
+    """The mutation check: a flattened Tanh that is off by one ulp gives other values."""
+    network = _networks()["gaussian"]
+    observations = torch.randn(7, 5) * 4
+    monkeypatch.setattr(fast_calls, "_LEAVES", {**fast_calls._LEAVES, nn.Tanh: lambda module: lambda x: torch.tanh(x).nextafter(
+        torch.tensor(2.0))})
+    assert not _equal(fast_calls.flattened(network)(observations), network(observations))
+
+
+def test_a_module_of_another_library_keeps_its_call():
+    class Counting(nn.Module):  # a container from outside tonic_trl and torch.nn
+        def __init__(self):
+            super().__init__()
+            self.linear, self.calls = nn.Linear(3, 2), 0
+
+        def forward(self, x):
+            self.calls += 1  # state its forward keeps: a copy would lose it
+            return self.linear(x)
+
+    Counting.__module__ = "elsewhere"
+    module = Counting()
+    assert fast_calls.flattened(module) is module
+    network = models.Network(models.ObservationEncoder(), module, models.ValueHead(2))
+    fast_calls.flattened(network)(torch.randn(4, 3))
+    assert module.calls == 1
 
 
 def test_a_dict_observation_encoder_and_an_action_encoder_give_the_module_calls_values():
@@ -60,11 +88,11 @@ def test_a_dict_observation_encoder_and_an_action_encoder_give_the_module_calls_
     dict_network = models.Network(models.ObservationEncoder(per_key), models.MLP(5, (4,), nn.Tanh),
                                   models.ValueHead(4))
     observation = TensorDict({"a": torch.randn(6, 2), "b": torch.randn(6, 3)}, batch_size=[6])
-    assert _equal(direct.direct(dict_network)(observation), dict_network(observation))
+    assert _equal(fast_calls.flattened(dict_network)(observation), dict_network(observation))
     critic = models.Network(models.ObservationActionEncoder(_normalizer(5)), models.MLP(7, (4,), nn.Tanh),
                             models.ValueHead(4))
     inputs = torch.randn(6, 5), torch.randn(6, 2)
-    assert _equal(direct.direct(critic)(*inputs), critic(*inputs))
+    assert _equal(fast_calls.flattened(critic)(*inputs), critic(*inputs))
 
 
 def _counting_hook(calls):
@@ -84,10 +112,10 @@ def test_a_module_with_a_hook_is_called_as_a_module(where):
     observations = torch.randn(3, 5)
     expected = network(observations)
     assert len(calls) == 1
-    assert _equal(direct.direct(network)(observations), expected)
+    assert _equal(fast_calls.flattened(network)(observations), expected)
     assert len(calls) == 2  # the hook ran in the direct call too
     handle.remove()
-    direct.direct(network)(observations)
+    fast_calls.flattened(network)(observations)
     assert len(calls) == 2  # gone with the hook: that module is called directly again
 
 
@@ -96,7 +124,7 @@ def test_global_hooks_keep_every_module_call():
     calls = []
     handle = nn.modules.module.register_module_forward_hook(_counting_hook(calls))
     try:
-        direct.direct(network)(torch.randn(3, 5))
+        fast_calls.flattened(network)(torch.randn(3, 5))
     finally:
         handle.remove()
     assert calls.count("Linear") == 3 and calls.count("Tanh") == 2 and "Network" in calls
@@ -107,7 +135,7 @@ def test_instance_forward_is_respected():
     calls = []
     network.torso[0].forward = lambda x: calls.append(x) or torch.zeros(x.shape[0], 8)
     observations = torch.randn(3, 5)
-    assert _equal(direct.direct(network)(observations), network(observations))
+    assert _equal(fast_calls.flattened(network)(observations), network(observations))
     assert len(calls) == 2  # the instance's forward ran in both calls
 
 
@@ -124,7 +152,7 @@ def test_actor_rollout_call_equals_the_actor(agent_class, exploration):
     one.initialize(observation_spec, action_spec, seed=3)
     two.initialize(observation_spec, action_spec, seed=3)
     actor = two.model.actor  # (SAC acts through an exploration module around it)
-    rollout_call = actor.rollout_call()
+    rollout_call = fast_calls.acting_call(actor)
     assert rollout_call is not actor
     with set_exploration_type(exploration), torch.inference_mode():
         for _ in range(3):
@@ -140,7 +168,7 @@ def test_actor_with_a_hook_is_its_own_rollout_call():
     agent = agents.PPO()
     agent.initialize(Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,)), seed=0)
     agent.policy.register_forward_hook(lambda module, inputs, output: None)
-    assert agent.policy.rollout_call() is agent.policy
+    assert fast_calls.acting_call(agent.policy) is agent.policy
 
 
 def test_finite_actions_rollout_call_checks_and_falls_back():
@@ -178,19 +206,19 @@ def _gradients(module, output):
 def test_off_policy_networks_called_directly_give_the_same_values_and_gradients(number):
     actor, critic = _off_policy_networks(number)
     observations, actions = torch.randn(7, 5) * 4, torch.rand(7, 2) * 2 - 1
-    assert _equal(direct.direct(actor)(observations), actor(observations))
-    for a, b in zip(_gradients(actor, direct.direct(actor)(observations)), _gradients(actor, actor(observations))):
+    assert _equal(fast_calls.flattened(actor)(observations), actor(observations))
+    for a, b in zip(_gradients(actor, fast_calls.flattened(actor)(observations)), _gradients(actor, actor(observations))):
         assert torch.equal(a, b)
     expected = critic(observations, actions)
     assert expected.shape == (number, 7, 1)
-    assert _equal(direct.direct(critic)(observations, actions), expected)
-    for a, b in zip(_gradients(critic, direct.direct(critic)(observations, actions)),
+    assert _equal(fast_calls.flattened(critic)(observations, actions), expected)
+    for a, b in zip(_gradients(critic, fast_calls.flattened(critic)(observations, actions)),
                     _gradients(critic, critic(observations, actions))):
         assert torch.equal(a, b)
     # Member 0 alone, its weights as constants (an actor loss): the same values, no weight gradients.
     actions.requires_grad_(True)
     with critic.member(0):
-        value, expected = direct.direct(critic)(observations, actions), critic(observations, actions)
+        value, expected = fast_calls.flattened(critic)(observations, actions), critic(observations, actions)
     assert _equal(value, expected) and value.shape == (1, 7, 1)
     gradients = torch.autograd.grad(value.sum(), [actions, *critic.parameters()], allow_unused=True)
     assert torch.equal(gradients[0], torch.autograd.grad(expected.sum(), actions)[0])
@@ -202,7 +230,7 @@ def test_a_hook_inside_an_ensemble_is_called():
     calls = []
     critic.network.torso[0].register_forward_hook(_counting_hook(calls))
     observations, actions = torch.randn(3, 5), torch.randn(3, 2)
-    assert _equal(direct.direct(critic)(observations, actions), critic(observations, actions))
+    assert _equal(fast_calls.flattened(critic)(observations, actions), critic(observations, actions))
     assert calls == ["StackedLinear", "StackedLinear"]
 
 
@@ -225,10 +253,10 @@ def test_a_loss_in_its_direct_scope_equals_the_loss_outside(agent_class):
         return values, gradients
 
     outside, outside_gradients = evaluate()
-    with losses.direct_calls(loss):
-        assert loss.reading(loss.actor_network).module is not loss.actor_network.module  # the direct function
+    with fast_update.scope(agent):
+        assert "evaluate" in vars(loss)  # the fast layer's evaluation
         inside, inside_gradients = evaluate()
-    assert loss.reading(loss.actor_network).module is loss.actor_network.module  # the module again after it
+    assert "evaluate" not in vars(loss)  # the loss's own method again after it
     assert outside.keys() == inside.keys() and all(torch.equal(outside[key], inside[key]) for key in outside)
     assert all((a is None and b is None) or torch.equal(a, b) for a, b in zip(outside_gradients, inside_gradients))
 
@@ -240,7 +268,7 @@ def test_exploration_rollout_call_equals_the_exploration_module(agent_class):
     one, two = (agent_class(exploration=explorations.NormalActionNoise(start_steps=4)) for _ in range(2))
     one.initialize(observation_spec, action_spec, seed=3)
     two.initialize(observation_spec, action_spec, seed=3)
-    rollout_call = two.policy.rollout_call()
+    rollout_call = fast_calls.acting_call(two.policy)
     assert rollout_call is not two.policy
     with set_exploration_type(ExplorationType.RANDOM), torch.inference_mode():
         for _ in range(4):  # uniform actions, then the actor's with noise
@@ -253,7 +281,7 @@ def test_exploration_rollout_call_equals_the_exploration_module(agent_class):
 def test_an_actor_or_exploration_with_its_own_forward_is_its_own_rollout_call():
     from tonic_trl import explorations
     greedy = models.GreedyActor(nn.Linear(3, 4))
-    assert greedy.rollout_call() is greedy  # GreedyActor's forward is not DeterministicActor's
+    assert fast_calls.acting_call(greedy) is greedy  # GreedyActor's forward is not DeterministicActor's
 
     class Shifted(explorations.NormalActionNoise):
         def forward(self, tensordict):
@@ -261,17 +289,20 @@ def test_an_actor_or_exploration_with_its_own_forward_is_its_own_rollout_call():
 
     agent = agents.DDPG(exploration=Shifted())
     agent.initialize(Composite(observation=Unbounded((17,))), Bounded(-1.0, 1.0, (6,)), seed=0)
-    assert agent.policy.rollout_call() is agent.policy
-    assert agent.model.actor.rollout_call() is not agent.model.actor
+    assert fast_calls.acting_call(agent.policy) is agent.policy
+    assert fast_calls.acting_call(agent.model.actor) is not agent.model.actor
     agent.model.actor.register_forward_hook(lambda module, inputs, output: None)
-    assert agent.model.actor.rollout_call() is agent.model.actor
+    assert fast_calls.acting_call(agent.model.actor) is agent.model.actor
 
 
-def test_the_direct_scope_is_nothing_when_not_enabled_or_for_another_loss():
-    from tonic_trl import losses
+def test_the_update_scope_is_nothing_when_off_compiled_or_without_a_loss():
+    from tonic_trl import fast
     agent = agents.DDPG()
     agent.initialize(Composite(observation=Unbounded((5,))), Bounded(-1.0, 1.0, (2,)), seed=0)
-    with losses.direct_calls(agent.loss, enabled=False):  # (a compiled agent's phase)
-        assert agent.loss.reading(agent.loss.actor_network).module is agent.loss.actor_network.module
-    with losses.direct_calls(nn.Linear(2, 2)):  # a loss without the scope
+    with fast.enabled(False), fast_update.scope(agent):
+        assert "evaluate" not in vars(agent.loss)
+    agent.compile = True  # (a compiled agent's update: no module calls to skip)
+    with fast_update.scope(agent):
+        assert "evaluate" not in vars(agent.loss)
+    with fast_update.scope(agents.Constant()):  # an agent without a loss
         pass

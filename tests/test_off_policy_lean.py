@@ -1,10 +1,10 @@
 """The lean paths of the off-policy update, each against the general path it stands for:
-how a loss reads its networks (`OffPolicyLoss.reading`: tonic_trl's modules called directly,
-a user's stock TorchRL modules through a TensorDict), TD errors written only for a replay
-that reads them, each observation normalized once per update phase, and an Ensemble of one
-evaluated as its member without slicing."""
+how a loss reads its networks in the fast layer's update scope (`fast.update`: plain
+TensorDict modules' flattened modules, a user's TensorDictSequential through a TensorDict)
+against `evaluate`, TD errors written only for a replay that reads them, and an Ensemble of
+one evaluated as its member without slicing."""
 
-import contextlib
+import types
 
 import pytest
 import torch
@@ -15,8 +15,9 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.modules import MLP, ValueOperator
 
 from tonic_trl import agents, losses, models, normalizers, replays
-from tonic_trl.agents import ddpg, td3
-from tonic_trl.losses.common import evaluate, inputs
+from tonic_trl.agents import ddpg
+from tonic_trl.fast import update as fast_update
+from tonic_trl.losses.common import evaluate, stacked
 
 OBS, ACT, B = 5, 2, 8
 
@@ -50,42 +51,61 @@ def stock(critics=2):
 def general_critic_outputs(loss, td, action=None, target=False):
     """What critic_outputs computes, by `evaluate` on each critic (the general path)."""
     critics = loss.target_qvalue_network if target else loss.qvalue_network
-    replaced = {} if action is None else {"action": action}
-    outputs = [evaluate(critic, inputs(critic, td, **replaced), "state_action_value") for critic in critics]
-    return torch.cat([output if loss._stacked(critic) else output[None] for critic, output in zip(critics, outputs)])
+    outputs = [evaluate(critic, td, "state_action_value", None if action is None else "action", action)
+               for critic in critics]
+    return torch.cat([output if stacked(critic) else output[None] for critic, output in zip(critics, outputs)])
+
+
+def in_scope(loss):
+    """The fast layer's update scope for an agent with this loss."""
+    return fast_update.scope(types.SimpleNamespace(loss=loss, compile=False))
 
 
 @pytest.mark.parametrize("modules", ["ours", "stock"])
-def test_a_loss_reads_its_networks_as_evaluate_does(modules):
-    """Our plain TensorDictModules are called on their module directly, a user's
-    TensorDictSequential through a TensorDict (the fallback); both equal `evaluate`."""
+def test_a_loss_reads_its_networks_in_the_fast_scope_as_evaluate_does(modules):
+    """Our plain TensorDictModules and a user's ValueOperators are called on their flattened
+    module, a user's TensorDictSequential through a TensorDict (the fallback); all equal `evaluate`."""
     actor, critics = ours() if modules == "ours" else stock()
     loss = losses.TD3Loss(actor, critics)
     td = batch()
-    assert (loss.reading(loss.actor_network).module is not None) == (modules == "ours")
-    if modules == "stock":
-        assert all(loss.reading(critic).module is not None for critic in loss.qvalue_network)  # ValueOperators
-    for target in (False, True):
-        network = loss.target_actor_network if target else loss.actor_network
-        assert torch.equal(loss.action(td, target=target), evaluate(network, inputs(network, td), "action"))
-        action = loss.action(td, target=target)
-        assert torch.equal(loss.critic_outputs(td, target=target), general_critic_outputs(loss, td, target=target))
-        assert torch.equal(loss.critic_outputs(td, action, target=target),
-                           general_critic_outputs(loss, td, action, target=target))
-    first = loss.critic_outputs(td, loss.action(td), first=True)
-    assert torch.equal(first, general_critic_outputs(loss, td, loss.action(td))[:1])
+    with in_scope(loss):
+        evaluation = vars(loss)["evaluate"]
+        for target in (False, True):
+            network = loss.target_actor_network if target else loss.actor_network
+            assert torch.equal(loss.action(td, target=target), evaluate(network, td, "action"))
+            action = loss.action(td, target=target)
+            assert torch.equal(loss.critic_outputs(td, target=target), general_critic_outputs(loss, td, target=target))
+            assert torch.equal(loss.critic_outputs(td, action, target=target),
+                               general_critic_outputs(loss, td, action, target=target))
+        first = loss.critic_outputs(td, loss.action(td), first=True)
+        assert torch.equal(first, general_critic_outputs(loss, td, loss.action(td))[:1])
+        flattened = {id(network) for network, _, call in evaluation.calls.values() if call is not None}
+        assert (id(loss.actor_network) in flattened) == (modules == "ours")
+        assert all(id(critic) in flattened for critic in loss.qvalue_network)  # ValueOperators
+    assert "evaluate" not in vars(loss)  # the method again after the scope
 
 
 def test_a_network_put_in_place_of_another_is_read_as_itself():
     actor, critics = ours()
     loss = losses.TD3Loss(actor, critics)
     td = batch()
-    before = loss.critic_outputs(td, target=True)
-    replacement = ddpg.critics(OBS, ACT, None, 2, sizes=(16, 16))
-    loss.__dict__["target_qvalue_network"] = nn.ModuleList([replacement])
-    after = loss.critic_outputs(td, target=True)
+    with in_scope(loss):
+        before = loss.critic_outputs(td, target=True)
+        replacement = ddpg.critics(OBS, ACT, None, 2, sizes=(16, 16))
+        loss.__dict__["target_qvalue_network"] = nn.ModuleList([replacement])
+        after = loss.critic_outputs(td, target=True)
     assert not torch.equal(before, after)
     assert torch.equal(after, replacement.module(td["observation"], td["action"]))
+
+
+def test_a_missing_entry_is_named_in_the_fast_scope_too():
+    actor, critics = ours()
+    loss = losses.TD3Loss(actor, critics)
+    td = batch().exclude("action")
+    with pytest.raises(KeyError, match="reads 'action'"):
+        loss.critic_outputs(td)
+    with in_scope(loss), pytest.raises(KeyError, match="reads 'action'"):
+        loss.critic_outputs(td)
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
@@ -107,41 +127,6 @@ def test_td_errors_are_written_only_for_a_replay_that_reads_them(prioritized):
     targets = agent.loss.target_values(td)
     errors = (agent.loss.values(agent.loss.critic_outputs(td)) - targets).abs().max(0).values
     assert torch.equal(with_priority["td_error"], errors.detach())
-
-
-def filled_agent():
-    torch.manual_seed(0)
-    agent = agents.DDPG(model=lambda o, a: td3.default_model(o, a, sizes=(16, 16)),
-                        replay=replays.Buffer(steps_before_batches=0, batch_iterations=5, batch_size=8))
-    agent.initialize(Composite(observation=Unbounded(shape=(OBS,))), Bounded(-1, 1, shape=(ACT,)), seed=0)
-    g = torch.Generator().manual_seed(0)
-    flags = torch.zeros(1, 100, 1, dtype=torch.bool)
-    observations = torch.randn(1, 100, OBS, generator=g) * 2 + 1
-    agent.replay.extend(TensorDict({
-        "observation": observations, "action": torch.rand(1, 100, ACT, generator=g) * 2 - 1,
-        "next": {"observation": torch.randn(1, 100, OBS, generator=g), "reward": torch.randn(1, 100, 1, generator=g),
-                 "terminated": flags, "truncated": flags}}, batch_size=[1, 100]))
-    agent.normalizer.record(observations)
-    agent.normalizer.update()
-    return agent
-
-
-def test_an_update_phase_normalizes_each_observation_once_and_learns_the_same():
-    lean, general = filled_agent(), filled_agent()
-    general.normalizer.fixed = contextlib.nullcontext  # no reuse: every network normalizes again
-    outputs = {"lean": [], "general": []}
-    for name, agent in (("lean", lean), ("general", general)):
-        agent.normalizer.register_forward_hook(lambda module, args, output, name=name: outputs[name].append(output))
-        metrics = agent._update_phase()
-        agent.metrics = {key: torch.stack(values) for key, values in metrics.items()}
-    calls = len(outputs["lean"])
-    assert calls == len(outputs["general"]) == 5 * 5  # per batch: mu'(s'), Q'(s', a'), Q(s, a), mu(s), Q(s, mu(s))
-    distinct = {id(output) for output in outputs["lean"]}
-    assert len(distinct) == 5 * 2 and len({id(output) for output in outputs["general"]}) == calls
-    for mine, theirs in zip(lean.model.parameters(), general.model.parameters()):
-        assert torch.equal(mine, theirs)
-    assert all(torch.equal(lean.metrics[key], general.metrics[key]) for key in general.metrics)
-    assert "_memo" not in lean.normalizer.__dict__  # the reuse ends with the phase
 
 
 def test_an_ensemble_of_one_evaluates_its_member_as_itself():

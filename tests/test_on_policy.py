@@ -3,7 +3,6 @@ Tonic's recursion, the observation normalizer in use, the PPO KL early stop, the
 step, and end-to-end runs (smoke, determinism, exact resume) through `tonic_trl.train`.
 """
 
-import contextlib
 import os
 
 import numpy as np
@@ -372,38 +371,11 @@ def test_detached_scale_head_keeps_its_scale_only_while_log_scale_is_unchanged()
     assert torch.equal(scale[0], loaded.clamp(1e-4, 1.0)) and scale[0, 1] == 1.0
 
 
-def test_normalizer_fixed_reuses_the_output_for_the_same_input_only():
-    normalizer = tonic_trl.normalizers.MeanStd(shape=3)
-    normalizer.record(torch.tensor([[1.0, 2.0, 3.0], [3.0, 6.0, 9.0]]))
-    normalizer.update()
-    observations, other = torch.randn(4, 3), torch.randn(4, 3)
-    expected = (observations - normalizer.mean) / normalizer.std
-    assert normalizer(observations) is not normalizer(observations)  # outside the scope: computed each time
-    with tonic_trl.normalizers.fixed(normalizer):
-        first = normalizer(observations)
-        assert torch.equal(first, expected) and normalizer(observations) is first
-        assert torch.equal(normalizer(other), (other - normalizer.mean) / normalizer.std)
-        assert torch.equal(normalizer(observations), expected)  # the last input only is kept
-        normalizer.record(torch.full((2, 3), 10.0))
-        normalizer.update()  # new statistics: no reuse of the old output
-        assert torch.equal(normalizer(observations), (observations - normalizer.mean) / normalizer.std)
-        assert not torch.equal(normalizer(observations), expected)
-        needs_grad = observations.clone().requires_grad_()
-        assert normalizer(needs_grad) is not normalizer(needs_grad)  # a graph is never shared
-    assert normalizer(observations) is not normalizer(observations)
-    per_key = tonic_trl.normalizers.mean_std({"a": 3, "b": 2})
-    dict_observation = TensorDict(a=torch.randn(4, 3), b=torch.randn(4, 2), batch_size=[4])
-    with tonic_trl.normalizers.fixed(per_key):
-        assert per_key(dict_observation)["b"] is per_key(dict_observation)["b"]
-    with tonic_trl.normalizers.fixed(None):  # no normalizer: nothing to do
-        pass
-
-
 @pytest.mark.parametrize("agent", ["A2C", "PPO-80", "TRPO"])
 def test_update_identical_without_the_reuses(agent, monkeypatch):
     """Two updates on the same batch (so a reuse kept past the first update's normalizer
     update would show) give the same parameters and metrics as without the update's reuses
-    (torch's Normal methods, no `normalizers.fixed`)."""
+    (torch's Normal methods)."""
     def make():
         if agent == "PPO-80":
             return PPO(replay=Segment(size=64), loss=lambda actor, critic: losses.ClippedRatioLoss(
@@ -419,7 +391,6 @@ def test_update_identical_without_the_reuses(agent, monkeypatch):
     ours = run()
     monkeypatch.setattr(tonic_trl.models.Normal, "log_prob", torch.distributions.Normal.log_prob)
     monkeypatch.setattr(tonic_trl.models.Normal, "entropy", torch.distributions.Normal.entropy)
-    monkeypatch.setattr(tonic_trl.normalizers, "fixed", lambda normalizer: contextlib.nullcontext())
     reference = run()
     assert ours[0].keys() == reference[0].keys()
     for key, value in ours[0].items():

@@ -210,9 +210,8 @@ def test_sac_batch_update_equals_tonics_from_the_same_state(monkeypatch):
                                  "next": {"observation": batch["next_observations"],
                                           "reward": batch["rewards"][:, None],
                                           "discount": batch["discounts"][:, None]}}, batch_size=[batch_size])
-        with normalizers.fixed(ours.normalizer):
-            critic_infos, actor_infos = ours._critic_step(tensordict), ours._actor_step(tensordict)
-            ours.loss.update_targets()
+        critic_infos, actor_infos = ours._critic_step(tensordict), ours._actor_step(tensordict)
+        ours.loss.update_targets()
         losses = [(float(their_infos["critic"]["loss"]), float(critic_infos["loss_qvalue"])),
                   (float(their_infos["actor"]["loss"]), float(actor_infos["loss_actor"]))]
         weights = [(theirs_layer.weight, ours_layer.weight) for theirs_layer, ours_layer in pairs]

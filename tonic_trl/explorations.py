@@ -25,7 +25,6 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import devices, seeding
 from tonic_trl.losses.common import action_bounds
-from tonic_trl.models import direct
 from tonic_trl.models.policies import without_grad
 
 
@@ -56,14 +55,6 @@ class NoActionNoise(TensorDictModuleBase):
 
     def forward(self, tensordict):
         return self._act(tensordict, self.policy)
-
-    def rollout_call(self):
-        """A function equivalent to calling this module, for one rollout: the policy's own
-        `rollout_call()` where it has one (see `LeanCollector`), else this module (also where
-        a subclass has its own forward)."""
-        if type(self).forward is not NoActionNoise.forward:
-            return self
-        return direct.rollout_call_around(self, self.policy, self._act)
 
     @without_grad
     def _act(self, tensordict, policy):

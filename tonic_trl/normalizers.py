@@ -7,8 +7,6 @@ each update. Before the first update it is the identity. A dict observation gets
 `MeanStd` per key (`PerKey`).
 """
 
-import contextlib
-
 import torch
 from torch import nn
 
@@ -37,26 +35,10 @@ class MeanStd(nn.Module):
         self.register_buffer("new_count", torch.zeros((), dtype=torch.float64))
 
     def forward(self, values):
-        memo = self.__dict__.get("_memo")  # inside `fixed()`: the last (input, output)
-        if memo and memo[0] is values:
-            return memo[1]
         normalized = (values - self.mean) / self.std
         if self.clip is not None:
             normalized = normalized.clamp(-self.clip, self.clip)
-        if memo is not None and not values.requires_grad:
-            self.__dict__["_memo"] = (values, normalized)
         return normalized
-
-    @contextlib.contextmanager
-    def fixed(self):
-        """A scope in which the statistics stay fixed (an update phase), so that the same
-        input tensor, normalized again (e.g. a segment's observations at every actor and
-        critic iteration), gets the output already computed for it; `update()` ends the reuse."""
-        self.__dict__["_memo"] = ()
-        try:
-            yield self
-        finally:
-            self.__dict__.pop("_memo", None)
 
     @torch.no_grad()
     def record(self, values):
@@ -79,8 +61,6 @@ class MeanStd(nn.Module):
         self.std.copy_(torch.where(recorded, variance.sqrt().clamp(min=self.min_std), self.std))
         self.count.copy_(total)
         self.new_sum.zero_(), self.new_sum_square.zero_(), self.new_count.zero_()
-        if self.__dict__.get("_memo"):
-            self.__dict__["_memo"] = ()
 
 
 class PerKey(nn.Module):
@@ -99,7 +79,7 @@ class PerKey(nn.Module):
         self.keys = tuple(normalizers)
 
     def forward(self, observation):
-        return {key: self.get_submodule(key)(observation.get(key)) for key in self.keys}
+        return {key: normalizer(observation.get(key)) for key, normalizer in self.named_children()}
 
     @torch.no_grad()
     def record(self, observation):
@@ -110,20 +90,6 @@ class PerKey(nn.Module):
     def update(self):
         for key in self.keys:
             self.get_submodule(key).update()
-
-    @contextlib.contextmanager
-    def fixed(self):
-        """Each key's `MeanStd.fixed()`."""
-        with contextlib.ExitStack() as stack:
-            for key in self.keys:
-                stack.enter_context(self.get_submodule(key).fixed())
-            yield self
-
-
-def fixed(normalizer):
-    """`normalizer.fixed()`, for any normalizer (one without it, or None: nothing to reuse)."""
-    scope = getattr(normalizer, "fixed", None)
-    return contextlib.nullcontext() if scope is None else scope()
 
 
 def mean_std(observation_size, **kwargs):

@@ -10,12 +10,12 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tonic_trl import checkpoint, devices, seeding, threads
+from tonic_trl import checkpoint, devices, fast, seeding, threads
+from tonic_trl.fast import calls as fast_calls, update as fast_update
 from tonic_trl.collectors import LeanCollector
 from tonic_trl.envs import state as env_states
 from tonic_trl.envs.env import numpy_view
 from tonic_trl.logger import Logger
-from tonic_trl.models import direct
 
 
 class TrainingError(Exception):
@@ -48,9 +48,9 @@ class _FiniteActions(TensorDictModuleBase):
         return self._act(tensordict, self.policy)
 
     def rollout_call(self):
-        """A function equivalent to calling this module, for one rollout: the policy's own
-        `rollout_call()` where it has one (see `LeanCollector`), then the check."""
-        return direct.rollout_call_around(self, self.policy, self._act)
+        """A function equivalent to calling this module, for one rollout (see `LeanCollector`):
+        the fast layer's acting call of the policy, then the check."""
+        return fast_calls.acting_call(self) if fast.uses("calls") else self
 
     def _act(self, tensordict, policy):
         return self._checked(policy(tensordict))
@@ -59,6 +59,9 @@ class _FiniteActions(TensorDictModuleBase):
         if self.active and not _all_finite(tensordict.get("action")):
             raise FloatingPointError(f"non-finite value in '{self.key}'")
         return tensordict
+
+
+fast_calls.WRAPPERS.add(_FiniteActions.forward)  # its acting call is the policy's, then the check
 
 
 def _all_finite(tensor):
@@ -180,7 +183,8 @@ class Trainer:
                     self._fail(f"{error} during collection after step {self.steps}")
                 self._record_collection(batch)
                 self._call_hooks("after_collect", batch=batch)
-                metrics = self.agent.update(batch if self.device == cpu else batch.to(self.device), self.steps)
+                with fast_update.scope(self.agent):
+                    metrics = self.agent.update(batch if self.device == cpu else batch.to(self.device), self.steps)
                 self._record_metrics(metrics)
                 self._call_hooks("after_update", metrics=metrics)
                 self._update_clock()

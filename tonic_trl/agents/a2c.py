@@ -87,11 +87,6 @@ class A2C(Agent):
         self.critic_optimizer = self.critic_optimizer_fn(self.model.critic.parameters())
 
     def update(self, batch, steps):
-        # The normalizer is fixed until its update at the end: the segment is normalized once.
-        with normalizers.fixed(self.model.observation_normalizer):
-            return self._update_on(batch)
-
-    def _update_on(self, batch):
         normalizer = self.model.observation_normalizer
         if normalizer is not None:
             normalizer.record(batch.get("observation"))  # the acted-on observations

@@ -1,16 +1,10 @@
 """D4PG (Barth-Maron et al., 2018, https://arxiv.org/abs/1804.08617) as in Tonic: DDPG with
 a categorical critic and 5-step returns (single process)."""
 
-import functools
-
-import torch
-
 from tonic_trl import losses, models, normalizers, replays
 from tonic_trl.agents import ddpg
 
-# Tonic's support, "for the control suite with 0.99 discount" (returns <= 100).
-VMIN, VMAX, ATOMS = -150.0, 150.0, 51
-critic_head = functools.partial(models.DistributionalValueHead, vmin=VMIN, vmax=VMAX, num_atoms=ATOMS)
+critic_head = models.DistributionalValueHead  # over Tonic's support, the losses' default (`models.heads.support`)
 
 
 def default_model(observation_size, action_size):
@@ -20,7 +14,7 @@ def default_model(observation_size, action_size):
 
 
 def default_loss(actor, critic):
-    return losses.D4PGLoss(actor, critic, support=torch.linspace(VMIN, VMAX, ATOMS))  # the heads' support
+    return losses.D4PGLoss(actor, critic)
 
 
 class D4PG(ddpg.DDPG):

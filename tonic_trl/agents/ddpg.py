@@ -5,7 +5,6 @@ import functools
 
 import torch
 from torch import nn
-from torchrl.modules import ValueOperator
 
 from tonic_trl import explorations, losses, models, normalizers, optimizers, replays, seeding
 from tonic_trl.agents.agent import Agent, continuous_action_size
@@ -27,12 +26,12 @@ def actor(observation_size, action_size, normalizer, sizes=(256, 256)):
 
 def critics(observation_size, action_size, normalizer, number=1, head=models.ValueHead, sizes=(256, 256)):
     """`number` critics (observation, action) -> MLP (ReLU) -> head, each with its own initial
-    weights, evaluated as one `models.Ensemble` in a ValueOperator ([number, *batch, out])."""
+    weights, evaluated as one `models.Ensemble` ([number, *batch, out]) in a `models.EnsembleValue`."""
     keys, in_size = models.observation_keys(observation_size), models.flat_size(observation_size) + action_size
     networks = [models.Network(models.ObservationActionEncoder(normalizer, keys),
                                models.MLP(in_size, sizes, nn.ReLU), head(sizes[-1]))
                 for _ in range(number)]
-    return ValueOperator(models.Ensemble(networks), in_keys=["observation", "action"])
+    return models.EnsembleValue(models.Ensemble(networks), in_keys=["observation", "action"])
 
 
 def build(model, observation_size, action_size, **options):
@@ -107,17 +106,15 @@ class DDPG(Agent):
     def _update_phase(self):
         """One Tonic update phase: metrics as lists of 0-d tensors (no host sync here)."""
         metrics = {}
-        # Each batch's observations normalized once, not at each network; the networks called directly.
-        with normalizers.fixed(self.normalizer), losses.direct_calls(self.loss, enabled=not self.compile):
-            for index, batch in enumerate(self.replay.batches()):
-                infos = {"critic": self._critic_step(batch)}
-                self.replay.update_priority(batch)  # the critic loss wrote the TD errors
-                if (index + 1) % self.delay_steps == 0:
-                    infos["actor"] = self._actor_step(batch)
-                    self.loss.update_targets()
-                for group, values in infos.items():
-                    for key, value in values.items():
-                        metrics.setdefault(_metric_name(group, key), []).append(value)
+        for index, batch in enumerate(self.replay.batches()):
+            infos = {"critic": self._critic_step(batch)}
+            self.replay.update_priority(batch)  # the critic loss wrote the TD errors
+            if (index + 1) % self.delay_steps == 0:
+                infos["actor"] = self._actor_step(batch)
+                self.loss.update_targets()
+            for group, values in infos.items():
+                for key, value in values.items():
+                    metrics.setdefault(_metric_name(group, key), []).append(value)
         return metrics
 
     def _critic_step(self, batch):

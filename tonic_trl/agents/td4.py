@@ -1,8 +1,6 @@
 """TD4 (Pardo, 2020, https://arxiv.org/abs/2011.07537): TD3 with D4PG's categorical
 critics and 5-step returns. Tonic has it in TensorFlow only; this follows that code."""
 
-import torch
-
 from tonic_trl import losses, models, normalizers, replays
 from tonic_trl.agents import d4pg, ddpg, td3
 
@@ -15,7 +13,7 @@ def default_model(observation_size, action_size):
 
 
 def default_loss(actor, critic):
-    return losses.TD4Loss(actor, critic, support=torch.linspace(d4pg.VMIN, d4pg.VMAX, d4pg.ATOMS))
+    return losses.TD4Loss(actor, critic)
 
 
 class TD4(td3.TD3):

@@ -40,3 +40,18 @@ class enabled:  # noqa: N801 (used like torch.set_grad_enabled: a call and a con
     def __exit__(self, *exc):
         _state["enabled"] = self.previous
         return False
+
+
+# --- fastcalls: the model, loss, optimizer side (fast.calls, fast.update, fast.adam) ---
+_TRICKS = ("calls", "adam")  # what TONIC_TRL_FAST_WITHOUT may name
+_without = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_WITHOUT", "").split(",") if name.strip()}
+if _without - set(_TRICKS):
+    raise ValueError(f"TONIC_TRL_FAST_WITHOUT names {', '.join(sorted(_without - set(_TRICKS)))}: "
+                     f"the tricks it can turn off are {', '.join(_TRICKS)}")
+
+
+def uses(trick):
+    """Whether the fast layer is on and uses `trick` ("calls": flattened module calls in acting
+    and in the agents' updates; "adam": the lean fused Adam step). `TONIC_TRL_FAST_WITHOUT=calls,adam`
+    (read at import) leaves the named ones out, for the benchmarks' A/B of each trick."""
+    return _state["enabled"] and trick not in _without

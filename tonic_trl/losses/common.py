@@ -3,10 +3,9 @@
 the Bellman target's pieces (`OffPolicyLoss`), and the on-policy critic and policy reading
 (`OnPolicyLoss`).
 
-Networks are TensorDict modules read by their `in_keys`. A plain `TensorDictModule`
-(`ValueOperator`, `Actor`, ours) is called on its module directly, which is what its
-forward does, without building a TensorDict; anything else (a `TensorDictSequential`, a
-custom module) is called on a TensorDict of its inputs. The loss's own keys
+Networks are TensorDict modules read by their `in_keys`, called on a TensorDict of their
+inputs (`evaluate`); a critic over a `models.Ensemble` is called on its module, which gives
+every critic's output [N, *batch, K]. The loss's own keys
 (`set_keys`) name the batch entries it reads itself: the action, reward, discount,
 terminated flag, priorities, and the key a critic writes. A batch may have any batch
 shape ([B], [T, B], [B, T], a SliceSampler's flat slices): every loss is the value of the
@@ -20,7 +19,6 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictParams
-from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional
@@ -28,28 +26,28 @@ from torchrl.data import Bounded, Composite
 from torchrl.objectives import A2CLoss, LossModule, ValueEstimators
 from torchrl.objectives.utils import dispatch_value_estimator
 
-from tonic_trl.models import direct
 from tonic_trl.models.ensemble import Ensemble
-from tonic_trl.models.policies import DeterministicActor, GaussianActor
-
-_PLAIN_FORWARDS = (TensorDictModule.forward, DeterministicActor.forward)
+from tonic_trl.models.policies import GaussianActor
 
 
-def _is_plain(network):
-    return (isinstance(network, TensorDictModule) and type(network).forward in _PLAIN_FORWARDS
-            and network._kwargs is None and network.method is None and not network.method_kwargs)
+def stacked(network):
+    """Whether `network` is a critic over a `models.Ensemble` (several critics in one module)."""
+    return isinstance(getattr(network, "module", None), Ensemble)
 
 
-def evaluate(network, inputs, out_key):
-    """`network`'s output `out_key` for `inputs` (in_key -> tensor, all with the same batch dims)."""
-    if _is_plain(network):
-        return network.module(*(inputs[key] for key in network.in_keys))
-    return _evaluate_on_tensordict(network, inputs, out_key)
-
-
-def _evaluate_on_tensordict(network, inputs, out_key):
-    batch = next(iter(inputs.values())).shape[:-1]
-    return network(TensorDict(dict(inputs), batch_size=batch)).get(out_key)
+def evaluate(network, tensordict, out_key, replaced_key=None, replaced=None):
+    """`network`'s output `out_key` for the entries of `tensordict` it reads (its in_keys),
+    `replaced` standing for the entry `replaced_key` (e.g. the actor's action): the network
+    called on a TensorDict of them, or a critic over a `models.Ensemble` called on its module
+    ([N, *batch, K]: every critic's output, which a TensorDict of batch [*batch] cannot hold).
+    A missing entry raises a KeyError naming it."""
+    arguments = {key: replaced if key == replaced_key else tensordict.get(key) for key in network.in_keys}
+    for key, argument in arguments.items():
+        if argument is None:
+            raise KeyError(f"{type(network).__name__} reads {key!r} (its in_keys), which the batch does not have")
+    if stacked(network):
+        return network.module(*arguments.values())
+    return network(TensorDict(arguments, batch_size=tensordict.batch_size)).get(out_key)
 
 
 def entry(tensordict, key, reader):
@@ -58,47 +56,6 @@ def entry(tensordict, key, reader):
     if value is None:
         raise KeyError(f"{reader} reads {key!r}, which the batch does not have")
     return value
-
-
-class _Reading:
-    """How a loss reads one network, decided once per network object (`OffPolicyLoss.reading`):
-    a plain TensorDictModule's module is called on the batch's entries by its in_keys (what
-    `evaluate` does, without its per-call checks and dict of inputs), with `direct_calls`
-    through its `models.direct` function; anything else goes through `evaluate`'s TensorDict path."""
-
-    def __init__(self, network, direct_calls=False):
-        self.network, self.in_keys = network, tuple(network.in_keys)
-        self.module = network.module if _is_plain(network) else None
-        if self.module is not None and direct_calls:
-            self.module = direct.direct(self.module)
-        self.stacked = OffPolicyLoss._stacked(network)
-
-    def __call__(self, tensordict, out_key, replaced_key=None, replaced=None):
-        """The output for the entries of `tensordict`, `replaced` standing for `replaced_key`'s."""
-        arguments = [replaced if key == replaced_key else tensordict.get(key) for key in self.in_keys]
-        try:
-            if self.module is not None:
-                return self.module(*arguments)
-            return _evaluate_on_tensordict(self.network, dict(zip(self.in_keys, arguments)), out_key)
-        except Exception:  # a missing input fails in the network: name it instead (no cost when none is)
-            for key, argument in zip(self.in_keys, arguments):
-                if argument is None:
-                    raise KeyError(f"{type(self.network).__name__} reads {key!r} (its in_keys), "
-                                   f"which the batch does not have") from None
-            raise
-
-
-def direct_calls(loss, enabled=True):
-    """`loss.direct_calls()` for a loss that has it (the off-policy ones) when `enabled`, else
-    nothing (a compiled loss has no module calls to skip, and a new scope would retrace it)."""
-    scope = getattr(loss, "direct_calls", None) if enabled else None
-    return contextlib.nullcontext() if scope is None else scope()
-
-
-def inputs(network, tensordict, **replaced):
-    """The entries of `tensordict` that `network` reads, with some replaced (e.g. the action);
-    a missing one raises a KeyError naming it."""
-    return {key: replaced[key] if key in replaced else tensordict[key] for key in network.in_keys}
 
 
 def distribution(actor, tensordict):
@@ -292,6 +249,11 @@ class ActorCriticLoss(LossModule):
         """The batch's `key` entry; a KeyError naming the key and this loss where it has none."""
         return entry(tensordict, key, type(self).__name__)
 
+    def evaluate(self, network, tensordict, out_key, replaced_key=None, replaced=None):
+        """One of the loss's networks on the batch: `evaluate` (the fast layer calls the
+        networks' flattened modules instead, `tonic_trl.fast.update`)."""
+        return evaluate(network, tensordict, out_key, replaced_key, replaced)
+
     def critic_loss(self, tensordict):
         raise NotImplementedError
 
@@ -343,7 +305,7 @@ class OffPolicyLoss(ActorCriticLoss):
         self.actor_network = actor_network
         networks = list(qvalue_network) if isinstance(qvalue_network, (list, tuple, nn.ModuleList)) \
             else [qvalue_network]
-        if len(networks) == 1 and not self._stacked(networks[0]) and num_qvalue_nets > 1:
+        if len(networks) == 1 and not stacked(networks[0]) and num_qvalue_nets > 1:
             networks = _fresh_copies(networks[0], num_qvalue_nets)
         self.qvalue_network = nn.ModuleList(networks)
         self.target_coeff, self.gamma = target_coeff, gamma
@@ -363,7 +325,6 @@ class OffPolicyLoss(ActorCriticLoss):
                 if source.requires_grad:
                     self._online_parameters.append(source)
                     self._target_parameters.append(target)
-        self.__dict__["_readings"] = {}  # id(network) -> its _Reading (a plain dict, not a registered module)
         self.writes_priority = True  # an agent turns it off when its replay reads no priorities
         self.__dict__["_warned_multistep"] = False
 
@@ -393,8 +354,8 @@ class OffPolicyLoss(ActorCriticLoss):
     @torch.no_grad()
     def update_targets(self):
         """target <- (1 - target_coeff) target + target_coeff online (what SoftUpdate(tau) does)."""
-        if self._target_parameters:
-            torch._foreach_lerp_(self._target_parameters, self._online_parameters, self.target_coeff)
+        for target, online in zip(self._target_parameters, self._online_parameters):
+            target.lerp_(online, self.target_coeff)
 
     def make_value_estimator(self, value_type=None, **hyperparams):
         """TorchRL's value-estimator call, for the one estimator these losses have: TD(0)
@@ -456,35 +417,9 @@ class OffPolicyLoss(ActorCriticLoss):
         return reduce_critics(losses if weights is None else losses * weights, self.reduction)
 
     # The networks.
-    @staticmethod
-    def _stacked(network):
-        return isinstance(getattr(network, "module", None), Ensemble)
-
-    def reading(self, network):
-        """`network`'s `_Reading`, kept for that network object (a network put in place of
-        another gets its own), and inside `direct_calls()` for that scope."""
-        scoped = self.__dict__.get("_direct_readings")
-        readings = self._readings if scoped is None else scoped
-        reading = readings.get(id(network))
-        if reading is None or reading.network is not network:
-            reading = readings[id(network)] = _Reading(network, direct_calls=scoped is not None)
-        return reading
-
-    @contextlib.contextmanager
-    def direct_calls(self):
-        """A scope (an agent's update phase) in which the networks' modules are called through
-        `models.direct` functions, built at their first use in the scope: the same torch calls
-        without nn.Module's call machinery. A hook registered inside the scope takes effect at
-        the next one."""
-        self.__dict__["_direct_readings"] = {}
-        try:
-            yield self
-        finally:
-            self.__dict__.pop("_direct_readings", None)
-
     def action(self, tensordict, target=False):
         actor = self.target_actor_network if target else self.actor_network
-        return self.reading(actor)(tensordict, self.tensor_keys.action)
+        return self.evaluate(actor, tensordict, self.tensor_keys.action)
 
     @property
     def value_key(self):
@@ -494,17 +429,17 @@ class OffPolicyLoss(ActorCriticLoss):
     def critic_outputs(self, tensordict, action=None, target=False, first=False):
         """Every critic's output at (s, a) (a: the batch's action unless given), [N, *batch, K];
         with first=True critic 1's alone, [1, *batch, K], with its weights as constants."""
-        readings = [self.reading(critic) for critic in (self.target_qvalue_network if target else self.qvalue_network)]
+        critics = self.target_qvalue_network if target else self.qvalue_network
         value_key, action_key = self.value_key, None if action is None else self.tensor_keys.action
         if first:
-            reading = readings[0]
-            if reading.stacked:
-                with reading.network.module.member(0):
-                    return reading(tensordict, value_key, action_key, action)
-            with no_weight_gradients(reading.network):
-                return reading(tensordict, value_key, action_key, action)[None]
-        outputs = [reading(tensordict, value_key, action_key, action) for reading in readings]
-        outputs = [output if reading.stacked else output[None] for reading, output in zip(readings, outputs)]
+            critic = critics[0]
+            if stacked(critic):
+                with critic.module.member(0):
+                    return self.evaluate(critic, tensordict, value_key, action_key, action)
+            with no_weight_gradients(critic):
+                return self.evaluate(critic, tensordict, value_key, action_key, action)[None]
+        outputs = [self.evaluate(critic, tensordict, value_key, action_key, action) for critic in critics]
+        outputs = [output if stacked(critic) else output[None] for critic, output in zip(critics, outputs)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
 
 
@@ -652,7 +587,7 @@ class OnPolicyLoss(ActorCriticLoss):
     # The critic.
     def values(self, tensordict):
         """V(s) [..., 1] for the states of `tensordict`."""
-        return evaluate(self.critic_network, inputs(self.critic_network, tensordict), self.tensor_keys.value)
+        return self.evaluate(self.critic_network, tensordict, self.tensor_keys.value)
 
     def critic_loss(self, tensordict):
         values, key = self.values(tensordict), self.tensor_keys.value_target

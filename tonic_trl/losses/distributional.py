@@ -1,7 +1,7 @@
 """D4PG's and TD4's losses: DDPG and TD3 with categorical (C51) critics (Tonic §1.4, §1.6).
 
-A critic outputs logits [..., K] over a fixed support z (default linspace(-150, 150,
-51)). The target distribution puts the target critic's probabilities on the shifted
+A critic outputs logits [..., K] over a fixed support z (default `models.heads.support()`,
+Tonic's linspace(-150, 150, 51)). The target distribution puts the target critic's probabilities on the shifted
 atoms r + d z and projects them back onto z (`categorical_projection`); the critics
 minimize the cross-entropy to it, and the actor maximizes the expected value of critic 1.
 With twin critics (TD4), each sample takes its target distribution from the target
@@ -15,6 +15,7 @@ import torch
 from torch.nn import functional
 
 from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss, _means
+from tonic_trl.models import heads
 
 
 def categorical_projection(atoms, probabilities, support):
@@ -40,7 +41,7 @@ class _Categorical:
     def _set_support(self, support):
         if self.loss_function != "l2":
             raise ValueError(f"{type(self).__name__}'s critics minimize a cross-entropy: loss_function does not apply")
-        support = torch.linspace(-150.0, 150.0, 51) if support is None else torch.as_tensor(support)
+        support = heads.support() if support is None else torch.as_tensor(support)
         self.register_buffer("support", support.detach().clone().to(torch.float32))
 
     def values(self, outputs):

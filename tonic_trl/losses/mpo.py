@@ -159,7 +159,8 @@ class MPOLoss(OffPolicyLoss):
             target_loc, target_scale = self.policy(tensordict, target=True)
             if self.per_dim_constraining and target_loc.shape[-1] != self.dual_size:
                 self.size_duals(target_loc.shape[-1])
-            torch._foreach_clamp_min_(self.dual_parameters(), self.min_log_dual)
+            for dual in self.dual_parameters():
+                dual.clamp_min_(self.min_log_dual)
             actions = self.sample(target_loc, target_scale)
             values = self.target_q(tensordict, actions)
         loc, scale = self.policy(tensordict)

@@ -138,8 +138,9 @@ class DQNLoss(OffPolicyLoss):
         self.target_updates += 1
         if self.target_update_interval is None:
             return super().update_targets()
-        if self.target_updates % self.target_update_interval == 0 and self._target_parameters:
-            torch._foreach_copy_(self._target_parameters, self._online_parameters)
+        if self.target_updates % self.target_update_interval == 0:
+            for target, online in zip(self._target_parameters, self._online_parameters):
+                target.copy_(online)
 
     def get_extra_state(self):
         return {"target_updates": self.target_updates}

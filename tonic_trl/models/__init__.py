@@ -22,6 +22,6 @@ from tonic_trl.models.q_values import DecoupledGreedyActor, GreedyActor, bin_val
 __all__ += ["ActorCritic", "DeterministicActor", "GaussianActor", "CategoricalActor", "SamplingActor", "Normal",
             "TanhNormal", "Categorical", "GreedyActor", "DecoupledGreedyActor", "bin_values", "value_bins"]
 
-from tonic_trl.models.ensemble import Ensemble, StackedLinear  # noqa: E402
+from tonic_trl.models.ensemble import Ensemble, EnsembleValue, StackedLinear  # noqa: E402
 
-__all__ += ["Ensemble", "StackedLinear"]
+__all__ += ["Ensemble", "EnsembleValue", "StackedLinear"]

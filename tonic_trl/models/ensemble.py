@@ -12,6 +12,7 @@ import copy
 
 import torch
 from torch import nn
+from torchrl.modules import ValueOperator
 
 
 class StackedLinear(nn.Module):
@@ -93,3 +94,14 @@ class Ensemble(nn.Module):
         for module in self._stacked:  # plain attributes: nn.Module.__setattr__ is slow
             object.__setattr__(module, "member", index)
             object.__setattr__(module, "detach", detach)
+
+
+class EnsembleValue(ValueOperator):
+    """A ValueOperator over an `Ensemble` of critics. Its module gives every critic's output
+    [N, *batch, K] (what the losses read); called on a TensorDict of batch [*batch], which
+    cannot hold that, it writes them as [*batch, N, K]."""
+
+    def forward(self, tensordict, *args, **kwargs):
+        outputs = self.module(*(tensordict.get(key) for key in self.in_keys))
+        tensordict.set(self.out_keys[0], outputs.movedim(0, -2))
+        return tensordict

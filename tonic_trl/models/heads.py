@@ -18,13 +18,23 @@ class ValueHead(nn.Module):
         return self.linear(features)
 
 
+# Tonic's support of the distributional critics (D4PG, TD4), "for the control suite with 0.99
+# discount" (returns <= 100).
+VMIN, VMAX, ATOMS = -150.0, 150.0, 51
+
+
+def support(vmin=VMIN, vmax=VMAX, num_atoms=ATOMS):
+    """The fixed support of a categorical critic: linspace(vmin, vmax, num_atoms)."""
+    return torch.linspace(vmin, vmax, num_atoms)
+
+
 class DistributionalValueHead(nn.Module):
     """Logits of a categorical over the fixed support linspace(vmin, vmax, num_atoms)."""
 
-    def __init__(self, in_size, vmin=-150.0, vmax=150.0, num_atoms=51):
+    def __init__(self, in_size, vmin=VMIN, vmax=VMAX, num_atoms=ATOMS):
         super().__init__()
         self.linear = nn.Linear(in_size, num_atoms)
-        self.register_buffer("support", torch.linspace(vmin, vmax, num_atoms))
+        self.register_buffer("support", support(vmin, vmax, num_atoms))
 
     def forward(self, features):
         return self.linear(features)

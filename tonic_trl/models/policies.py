@@ -16,7 +16,6 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import ProbabilisticActor
 
 from tonic_trl import devices, seeding
-from tonic_trl.models import direct
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -42,14 +41,6 @@ class DeterministicActor(TensorDictModule):
 
     def forward(self, tensordict, *args, **kwargs):
         return self._act(tensordict, self.module)
-
-    def rollout_call(self):
-        """A function equivalent to calling the actor, for one rollout: its network called
-        directly (`models.direct`), or the actor itself where it has hooks or another forward
-        (a subclass's)."""
-        if type(self).forward is not DeterministicActor.forward or not direct.callable_directly(self):
-            return self
-        return functools.partial(self._act, network=direct.direct(self.module))
 
     def _act(self, tensordict, network):
         tensordict.set(self.out_keys[0], network(*(tensordict.get(key) for key in self.in_keys)))
@@ -194,14 +185,6 @@ class GaussianActor(SamplingActor):
 
     def forward(self, tensordict, *args, **kwargs):
         return self._act(tensordict, self._parts()[0])
-
-    def rollout_call(self):
-        """A function equivalent to calling the actor, for one rollout (the collector asks for
-        one at its start): the network called directly (`models.direct`), or the actor itself
-        where it has hooks."""
-        if not direct.callable_directly(self):
-            return self
-        return functools.partial(self._act, network=direct.direct(self.network))
 
     @without_grad
     def _act(self, tensordict, network):
