@@ -451,7 +451,7 @@ LAYER = {"tonic_trl-fast-off": {"TONIC_TRL_FAST": "0"},  # the tonic_trl system,
          "tonic_trl-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"}}
 
 
-def measure(algorithm, system, threads, other=None):
+def measure(algorithm, system, threads, other=None, window=None):
     """One system in a fresh process with `threads` threads; returns its rates. "tonic_trl-other"
     is the tonic_trl system with `other` first on PYTHONPATH (e.g. an older checkout); the
     `LAYER` systems are the tonic_trl system with their environment variables."""
@@ -463,8 +463,10 @@ def measure(algorithm, system, threads, other=None):
     elif system in LAYER:
         environment.update(LAYER[system])
         system = "tonic_trl"
+    window = [] if window is None else ["--window", window]
     output = subprocess.run([sys.executable, __file__, "--algorithm", algorithm, "--child", system,
-                             "--threads", str(threads)], env=environment, capture_output=True, text=True, check=True)
+                             "--threads", str(threads), *window], env=environment, capture_output=True, text=True,
+                            check=True)
     return json.loads(output.stdout.strip().splitlines()[-1])
 
 
@@ -505,8 +507,15 @@ def main():
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--systems", help="comma-separated, default: all of the algorithm's")
     parser.add_argument("--other", help="a tonic_trl checkout to run as the system tonic_trl-other")
+    parser.add_argument("--window", help=f"START,END: the env steps measured (default {START},{END}; "
+                                         f"updates start at {WARMUP})")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.window:
+        global START, END
+        START, END = (int(step) for step in args.window.split(","))
+        if not WARMUP < START < END:
+            parser.error(f"--window must be START,END with {WARMUP} < START < END")
     if args.child:
         torch.set_num_threads(args.threads)
         print(json.dumps(SYSTEMS[args.algorithm][args.child]()))
@@ -520,7 +529,7 @@ def main():
     results = {system: [] for system in systems}
     for round_ in range(args.rounds):
         for system in systems:
-            results[system].append(measure(args.algorithm, system, args.threads, args.other))
+            results[system].append(measure(args.algorithm, system, args.threads, args.other, args.window))
             print(f"round {round_ + 1} {system}: {results[system][-1]['wall']:.1f} steps/s wall-clock, "
                   f"{results[system][-1]['cpu']:.1f} per CPU second", flush=True)
     print()
