@@ -501,6 +501,7 @@ def table(results, threads, rounds):
 
 
 def main():
+    global START, END
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algorithm", choices=SYSTEMS, default="td3")
     parser.add_argument("--rounds", type=int, default=3)
@@ -512,7 +513,6 @@ def main():
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.window:
-        global START, END
         START, END = (int(step) for step in args.window.split(","))
         if not WARMUP < START < END:
             parser.error(f"--window must be START,END with {WARMUP} < START < END")

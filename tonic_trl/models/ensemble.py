@@ -66,12 +66,7 @@ class Ensemble(nn.Module):
         self._stacked = [module for module in self.network.modules() if isinstance(module, StackedLinear)]
 
     def forward(self, *inputs):
-        return self.evaluate(self.network, *inputs)
-
-    def evaluate(self, network, *inputs):
-        """The forward with `network` (the stacked network, or a function equal to it:
-        `models.direct`) evaluating the flattened inputs."""
-        first = inputs[0]
+        network, first = self.network, inputs[0]
         tensor = isinstance(first, torch.Tensor)  # else a dict observation: a TensorDict of batch [*batch]
         if tensor and first.dim() == 2:  # [B, d]: no reshaping needed
             return network(*inputs)
