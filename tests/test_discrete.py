@@ -79,12 +79,12 @@ def test_categorical_log_probs_and_entropy_match_torch_categorical():
     logits = network(batch.get("observation"))
     reference = torch.distributions.Categorical(logits=logits)
     policy = actor.get_dist(batch)
-    log_prob = losses.common.log_prob(policy, batch.get("action"))
+    log_prob = losses.reading.log_prob(policy, batch.get("action"))
     assert log_prob.shape == (64,)
     torch.testing.assert_close(log_prob, reference.log_prob(batch.get("action")))
     by_hand = torch.log_softmax(logits, -1).gather(-1, batch.get("action")[:, None])[:, 0]
     torch.testing.assert_close(log_prob, by_hand)
-    torch.testing.assert_close(losses.common.entropy(policy), reference.entropy())
+    torch.testing.assert_close(losses.reading.entropy(policy), reference.entropy())
 
     # The A2C loss on it: -mean(A log pi(a|s)), its entropy and KL metrics.
     output = losses.StochasticPolicyGradientLoss(actor, value_critic()).actor_loss(batch)

@@ -17,7 +17,7 @@ from torchrl.modules import MLP, ValueOperator
 from tonic_trl import agents, losses, models, normalizers, replays
 from tonic_trl.agents import ddpg
 from tonic_trl.fast import update as fast_update
-from tonic_trl.losses.common import evaluate, stacked
+from tonic_trl.losses.reading import evaluate, stacked
 
 OBS, ACT, B = 5, 2, 8
 

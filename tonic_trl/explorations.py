@@ -24,7 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from tonic_trl import devices, seeding
-from tonic_trl.losses.common import action_bounds
+from tonic_trl.losses.actions import action_bounds
 from tonic_trl.models.policies import without_grad
 
 

@@ -14,7 +14,8 @@ from tensordict.nn import TensorDictModule
 
 from tonic_trl import fast
 from tonic_trl.fast.calls import flattened
-from tonic_trl.losses.common import ActorCriticLoss, evaluate, stacked
+from tonic_trl.losses.common import ActorCriticLoss
+from tonic_trl.losses.reading import evaluate, stacked
 from tonic_trl.models.policies import DeterministicActor
 
 _CALLS_ITS_MODULE = (TensorDictModule.forward, DeterministicActor.forward)

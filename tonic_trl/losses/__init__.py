@@ -44,7 +44,8 @@ ClipPPOLoss, on purpose (TRPO, MPO, D4PG, TD4 and DecQN have no TorchRL counterp
 
 """
 
-from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss, OnPolicyLoss  # noqa: E402
+from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss  # noqa: E402
+from tonic_trl.losses.on_policy import OnPolicyLoss  # noqa: E402
 from tonic_trl.losses.policy_gradient import ClippedRatioLoss, StochasticPolicyGradientLoss  # noqa: E402
 from tonic_trl.losses.trpo import ConjugateGradient, TRPOLoss  # noqa: E402
 from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss  # noqa: E402

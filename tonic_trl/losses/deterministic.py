@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import torch
 from tensordict.utils import NestedKey
 
-from tonic_trl.losses.common import (OffPolicyLoss, TransitionKeys, action_bounds, distance, reduce_batch,
-                                    register_action_bounds)
+from tonic_trl.losses.actions import action_bounds, register_action_bounds
+from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance, reduce_batch
 
 
 class DDPGLoss(OffPolicyLoss):

@@ -41,8 +41,9 @@ from torch import nn
 from torch.nn import functional
 from torchrl.data import Bounded
 
-from tonic_trl.losses.common import (OffPolicyLoss, action_bounds, action_spec_leaf, distribution, gaussian,
-                                    register_action_bounds)
+from tonic_trl.losses.actions import action_bounds, action_spec_leaf, register_action_bounds
+from tonic_trl.losses.common import OffPolicyLoss
+from tonic_trl.losses.reading import distribution, gaussian
 from tonic_trl.losses.deterministic import DDPGLoss, _means
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)

@@ -8,7 +8,7 @@ lines of Tonic's maths.
 
 import torch
 
-from tonic_trl.losses.common import OnPolicyLoss
+from tonic_trl.losses.on_policy import OnPolicyLoss
 
 
 def policy_gradient_objective(log_prob, advantage, reduce=torch.mean):

@@ -28,8 +28,9 @@ import torch
 from tensordict.utils import NestedKey
 from torch import nn
 
-from tonic_trl.losses.common import (OffPolicyLoss, action_size, distribution, log_prob, no_weight_gradients,
-                                     reduce_batch)
+from tonic_trl.losses.actions import action_size
+from tonic_trl.losses.common import OffPolicyLoss, no_weight_gradients, reduce_batch
+from tonic_trl.losses.reading import distribution, log_prob
 from tonic_trl.losses.deterministic import DDPGLoss
 
 

@@ -19,8 +19,8 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
 from tonic_trl import devices
-from tonic_trl.losses.common import (OnPolicyLoss, categorical, categorical_class, distribution, gaussian,
-                                     policy_parameters)
+from tonic_trl.losses.on_policy import OnPolicyLoss
+from tonic_trl.losses.reading import categorical, categorical_class, distribution, gaussian, policy_parameters
 
 
 def importance_weighted_objective(ratio, advantage, reduce=torch.mean):
