@@ -53,5 +53,26 @@ if _without - set(_TRICKS):
 def uses(trick):
     """Whether the fast layer is on and uses `trick` ("calls": flattened module calls in acting
     and in the agents' updates; "adam": the lean fused Adam step). `TONIC_TRL_FAST_WITHOUT=calls,adam`
-    (read at import) leaves the named ones out, for the benchmarks' A/B of each trick."""
+    (read at import) or a `with without("adam"):` block leaves the named ones out, for the
+    benchmarks' A/B of each trick."""
     return _state["enabled"] and trick not in _without
+
+
+class without:  # noqa: N801 (a context manager, like `enabled`)
+    """`with without(*tricks):` leaves those tricks out for the block (see `uses`)."""
+
+    def __init__(self, *tricks):
+        unknown = set(tricks) - set(_TRICKS)
+        if unknown:
+            raise ValueError(f"unknown fast-layer trick(s) {', '.join(sorted(unknown))}: choose from {', '.join(_TRICKS)}")
+        self.tricks, self.previous = set(tricks), None
+
+    def __enter__(self):
+        self.previous = set(_without)
+        _without.update(self.tricks)
+        return self
+
+    def __exit__(self, *exc):
+        _without.clear()
+        _without.update(self.previous)
+        return False
