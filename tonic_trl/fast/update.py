@@ -21,13 +21,13 @@ from tonic_trl.models.policies import DeterministicActor
 _CALLS_ITS_MODULE = (TensorDictModule.forward, DeterministicActor.forward)
 
 
-def calls_its_module(network, out_key):
+def calls_its_module(network):
     """Whether calling the TensorDict module `network` only calls its module on its in_keys'
-    entries, in order, and writes its output as `out_key`, its one out_key (TensorDictModule's
-    forward without keyword inputs or a method)."""
+    entries, in order, and writes its output under its one out_key (TensorDictModule's forward
+    without keyword inputs or a method)."""
     return (isinstance(network, TensorDictModule) and type(network).forward in _CALLS_ITS_MODULE
             and network._kwargs is None and network.method is None and not network.method_kwargs
-            and list(network.out_keys) == [out_key])
+            and len(network.out_keys) == 1)
 
 
 class Evaluation:
@@ -41,7 +41,7 @@ class Evaluation:
     def __call__(self, network, tensordict, out_key, replaced_key=None, replaced=None):
         known = self.calls.get(id(network))
         if known is None or known[0] is not network:
-            call = flattened(network.module) if calls_its_module(network, out_key) or stacked(network) else None
+            call = flattened(network.module) if calls_its_module(network) or stacked(network) else None
             known = self.calls[id(network)] = (network, tuple(network.in_keys), call)
         _, in_keys, call = known
         if call is None:

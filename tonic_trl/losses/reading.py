@@ -19,13 +19,16 @@ def evaluate(network, tensordict, out_key, replaced_key=None, replaced=None):
     `replaced` standing for the entry `replaced_key` (e.g. the actor's action): the network
     called on a TensorDict of them, or a critic over a `models.Ensemble` called on its module
     ([N, *batch, K]: every critic's output, which a TensorDict of batch [*batch] cannot hold).
-    A missing entry raises a KeyError naming it."""
+    A network with one out_key gives that output. A missing entry raises a KeyError naming it."""
     arguments = {key: replaced if key == replaced_key else tensordict.get(key) for key in network.in_keys}
     for key, argument in arguments.items():
         if argument is None:
             raise KeyError(f"{type(network).__name__} reads {key!r} (its in_keys), which the batch does not have")
     if stacked(network):
         return network.module(*arguments.values())
+    out_keys = list(network.out_keys)
+    if len(out_keys) == 1:  # its one output, whatever its name (a ValueOperator reading "act" writes "state_value")
+        out_key = out_keys[0]
     return network(TensorDict(arguments, batch_size=tensordict.batch_size)).get(out_key)
 
 
