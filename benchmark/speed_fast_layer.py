@@ -120,7 +120,8 @@ def main():
     for part in parts:  # the layer changes no value: every variant's agent learned the same
         if part.startswith("update"):
             states = [subjects[part][variant].model.state_dict() for variant in VARIANTS]
-            assert all(torch.equal(states[0][key], state[key]) for state in states[1:] for key in states[0]), part
+            assert all(torch.equal(value, state[key]) for state in states[1:] for key, value in states[0].items()
+                       if isinstance(value, torch.Tensor)), part
     print(f"\nCPU seconds per {ITERATIONS}-batch update phase or 2000 acting steps, {args.rounds} rounds; "
           "ratios to the layer on, per round (median):")
     for part in parts:
