@@ -1,6 +1,5 @@
 """The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints."""
 
-import functools
 import os
 import signal
 import threading
@@ -13,6 +12,7 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tonic_trl import checkpoint, devices, fast, seeding, threads
+from tonic_trl.fast import calls as fast_calls, update as fast_update
 from tonic_trl.envs import state as env_states
 from tonic_trl.logger import Logger
 
@@ -62,12 +62,9 @@ class _FiniteActions(TensorDictModuleBase):
 
     def rollout_call(self):
         """A function equivalent to calling this module, for one rollout (what the fast layer's
-        collector calls instead, see `fast.collector`): the policy's own `rollout_call()`, then
-        the check; this module itself where the policy has none."""
-        inner = getattr(self.policy, "rollout_call", None)
-        if inner is None:
-            return self
-        return functools.partial(self._act, policy=inner())
+        collector calls instead, see `fast.collector`): the fast layer's acting call of the
+        policy, then the check; this module itself without the layer's calls."""
+        return fast_calls.acting_call(self) if fast.uses("calls") else self
 
     def _act(self, tensordict, policy):
         return self._checked(policy(tensordict))
@@ -76,6 +73,9 @@ class _FiniteActions(TensorDictModuleBase):
         if self.active and not _all_finite(tensordict.get("action")):
             raise FloatingPointError(f"non-finite value in '{self.key}'")
         return tensordict
+
+
+fast_calls.WRAPPERS.add(_FiniteActions.forward)  # its acting call is the policy's, then the check
 
 
 def _all_finite(tensor):
@@ -206,7 +206,8 @@ class Trainer:
                     self._fail(f"{error} during collection after step {self.steps}")
                 self._record_collection(batch)
                 self._call_hooks("after_collect", batch=batch)
-                metrics = self.agent.update(batch if self.device == cpu else batch.to(self.device), self.steps)
+                with fast_update.scope(self.agent):
+                    metrics = self.agent.update(batch if self.device == cpu else batch.to(self.device), self.steps)
                 self._record_metrics(metrics)
                 self._call_hooks("after_update", metrics=metrics)
                 self._update_clock()

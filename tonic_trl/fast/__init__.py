@@ -42,21 +42,53 @@ class enabled:  # noqa: N801 (used like torch.set_grad_enabled: a call and a con
         return False
 
 
-# --- The collector and the env step (fast/collector.py, fast/env.py) -----------------------------
+# --- Which tricks: each module of the layer can be left out, for the benchmarks' A/B ----------
+_TRICKS = ("calls", "adam", "collector", "env")  # what TONIC_TRL_FAST_WITHOUT may name
+_without = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_WITHOUT", "").split(",") if name.strip()}
+if _without - set(_TRICKS):
+    raise ValueError(f"TONIC_TRL_FAST_WITHOUT names {', '.join(sorted(_without - set(_TRICKS)))}: "
+                     f"the tricks it can turn off are {', '.join(_TRICKS)}")
 
+
+def uses(trick):
+    """Whether the fast layer is on and uses `trick` ("calls": flattened module calls in acting
+    and in the agents' updates; "adam": the lean fused Adam step; "collector": the lean rollout;
+    "env": the lean env step). `TONIC_TRL_FAST_WITHOUT=calls,adam,...` (read at import) or a
+    `with without("adam"):` block leaves the named ones out."""
+    return _state["enabled"] and trick not in _without
+
+
+class without:  # noqa: N801 (a context manager, like `enabled`)
+    """`with without(*tricks):` leaves those tricks out for the block (see `uses`)."""
+
+    def __init__(self, *tricks):
+        unknown = set(tricks) - set(_TRICKS)
+        if unknown:
+            raise ValueError(f"unknown fast-layer trick(s) {', '.join(sorted(unknown))}: choose from {', '.join(_TRICKS)}")
+        self.tricks, self.previous = set(tricks), None
+
+    def __enter__(self):
+        self.previous = set(_without)
+        _without.update(self.tricks)
+        return self
+
+    def __exit__(self, *exc):
+        _without.clear()
+        _without.update(self.previous)
+        return False
+
+
+# --- The collector and the env step (fast/collector.py, fast/env.py) -----------------------------
 def lean(cls):
     """The class to build for `cls` (tonic_trl's env classes, TorchRL's `Collector`): `cls`
     itself with the layer off; with it on, the fast layer's subclass of it where there is one
-    (a cheaper step, the same outputs), else `cls`. For A/B measurements, the environment
-    variable `TONIC_TRL_FAST_WITHOUT` (comma-separated, among them `collector`, `env`) leaves
-    out those modules."""
+    (a cheaper step, the same outputs), else `cls` (`uses("env")`, `uses("collector")`)."""
     if not is_enabled():
         return cls
     from tonic_trl.fast import collector, env
-    off = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_WITHOUT", "").split(",")}
     lean_classes = {}
     for name, module in (("env", env), ("collector", collector)):
-        if name not in off:
+        if uses(name):
             lean_classes.update(module.LEAN)
     return lean_classes.get(cls, cls)
 

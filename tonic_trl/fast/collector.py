@@ -9,9 +9,9 @@ preallocated batch (entry by entry, `stack_into`, where the steps' layout allows
 leaves out the per-step checks of the cases that are off, and runs the steps under
 `torch.inference_mode()` instead of `no_grad` (torch ops on small tensors cost less there;
 the batch is stacked outside it, so the batch holds normal tensors).
-A policy with a `rollout_call()` (tonic_trl's actors, and the trainer's check around them)
+A policy with a `rollout_call()` (the trainer's check around the agent's policy)
 gives a function equivalent to calling it for this rollout, which skips nn.Module's call
-machinery on the acting path (`models.direct`); any other policy is called as a module.
+machinery on the acting path (`fast.calls`); any other policy is called as a module.
 Python's cyclic garbage collector is paused during the steps: the collector keeps every
 step's TensorDicts alive until the stack, so the collections it triggers rescan them (and
 every few batches the whole heap) without finding garbage; a rollout leaves no cycles, and

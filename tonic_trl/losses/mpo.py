@@ -41,8 +41,9 @@ from torch import nn
 from torch.nn import functional
 from torchrl.data import Bounded
 
-from tonic_trl.losses.common import (OffPolicyLoss, action_bounds, action_spec_leaf, distribution, gaussian,
-                                    register_action_bounds)
+from tonic_trl.losses.actions import action_bounds, action_spec_leaf, register_action_bounds
+from tonic_trl.losses.common import OffPolicyLoss
+from tonic_trl.losses.reading import distribution, gaussian
 from tonic_trl.losses.deterministic import DDPGLoss, _means
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -159,7 +160,8 @@ class MPOLoss(OffPolicyLoss):
             target_loc, target_scale = self.policy(tensordict, target=True)
             if self.per_dim_constraining and target_loc.shape[-1] != self.dual_size:
                 self.size_duals(target_loc.shape[-1])
-            torch._foreach_clamp_min_(self.dual_parameters(), self.min_log_dual)
+            for dual in self.dual_parameters():
+                dual.clamp_min_(self.min_log_dual)
             actions = self.sample(target_loc, target_scale)
             values = self.target_q(tensordict, actions)
         loc, scale = self.policy(tensordict)

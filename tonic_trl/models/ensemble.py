@@ -12,6 +12,7 @@ import copy
 
 import torch
 from torch import nn
+from torchrl.modules import ValueOperator
 
 
 class StackedLinear(nn.Module):
@@ -65,12 +66,7 @@ class Ensemble(nn.Module):
         self._stacked = [module for module in self.network.modules() if isinstance(module, StackedLinear)]
 
     def forward(self, *inputs):
-        return self.evaluate(self.network, *inputs)
-
-    def evaluate(self, network, *inputs):
-        """The forward with `network` (the stacked network, or a function equal to it:
-        `models.direct`) evaluating the flattened inputs."""
-        first = inputs[0]
+        network, first = self.network, inputs[0]
         tensor = isinstance(first, torch.Tensor)  # else a dict observation: a TensorDict of batch [*batch]
         if tensor and first.dim() == 2:  # [B, d]: no reshaping needed
             return network(*inputs)
@@ -93,3 +89,14 @@ class Ensemble(nn.Module):
         for module in self._stacked:  # plain attributes: nn.Module.__setattr__ is slow
             object.__setattr__(module, "member", index)
             object.__setattr__(module, "detach", detach)
+
+
+class EnsembleValue(ValueOperator):
+    """A ValueOperator over an `Ensemble` of critics. Its module gives every critic's output
+    [N, *batch, K] (what the losses read); called on a TensorDict of batch [*batch], which
+    cannot hold that, it writes them as [*batch, N, K]."""
+
+    def forward(self, tensordict, *args, **kwargs):
+        outputs = self.module(*(tensordict.get(key) for key in self.in_keys))
+        tensordict.set(self.out_keys[0], outputs.movedim(0, -2))
+        return tensordict
