@@ -142,15 +142,17 @@ def test_stack_into_refuses_other_layouts(change):
 # The fast layer's choice of collector, and the batches with the layer on and off
 
 
-def test_the_fast_layer_chooses_the_collector(monkeypatch):
+def test_the_fast_layer_chooses_the_collector():
     from tonic_trl import fast
     with fast.enabled(False):
         assert fast.lean(Collector) is Collector
     with fast.enabled(True):
         assert fast.lean(Collector) is LeanCollector
-        monkeypatch.setenv("TONIC_TRL_FAST_WITHOUT", "collector")
-        assert fast.lean(Collector) is Collector  # (the A/B switch of benchmark/env_speed.py)
-        assert fast.lean(tonic_trl.envs.TonicEnv) is not tonic_trl.envs.TonicEnv
+        with fast.without("collector"):  # (TONIC_TRL_FAST_WITHOUT=collector: the A/B of benchmark/env_speed.py)
+            assert fast.lean(Collector) is Collector
+            assert fast.lean(tonic_trl.envs.TonicEnv) is not tonic_trl.envs.TonicEnv
+        with fast.without("env"):
+            assert fast.lean(tonic_trl.envs.TonicEnv) is tonic_trl.envs.TonicEnv
 
 
 @pytest.mark.parametrize("agent, environment", [
