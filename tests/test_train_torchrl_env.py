@@ -17,7 +17,9 @@ import yaml
 from test_play import BACKEND, count_mp4_frames, episodes
 from test_train import argv, assert_one_line_error, column, run, run_ok, trainer
 from helpers import assert_same, read_log, without_time
+import tonic_trl
 from tonic_trl import checkpoint, play
+from tonic_trl.envs import wrap
 from tonic_trl.envs.control_suite import RUN_PATH_VARIABLE
 
 WRAPPED = "tonic_trl.envs.wrap(torchrl.envs.GymEnv('Pendulum-v1'))"
@@ -237,3 +239,20 @@ def test_td3_trains_on_torchrls_pendulumenv_wrapped_or_not(capsys):
                         trainer_=trainer(steps=200, epoch_steps=200, save_steps=200, test_episodes=0)))
     rows = read_log(os.path.join("PendulumEnv", "raw", "0"))
     assert column(rows, "train/steps") == [200] and column(rows, "train/episodes") == [0]
+
+
+def test_a_test_env_without_a_step_limit_is_named_in_one_warning(capsys):
+    """TorchRL's PendulumEnv never ends an episode: without a limit, each test episode would run to
+    the trainer's bound, so the trainer says so once, with the way out."""
+    from torchrl.envs import PendulumEnv
+    agent = tonic_trl.agents.UniformRandom()
+    env, limited = wrap(PendulumEnv()), wrap(PendulumEnv(), max_episode_steps=20)
+    agent.initialize(env.observation_spec, env.action_spec, seed=0)
+    capsys.readouterr()
+    tonic_trl.Trainer(steps=10, test_episodes=2).initialize(agent, limited, limited)
+    assert "no step limit" not in capsys.readouterr().out
+    tonic_trl.Trainer(steps=10, test_episodes=2).initialize(agent, limited, env)
+    out = capsys.readouterr().out
+    assert out.count("the test env has no step limit") == 1 and "max_episode_steps=N" in out, out
+    tonic_trl.Trainer(steps=10, test_episodes=0).initialize(agent, limited, env)
+    assert "no step limit" not in capsys.readouterr().out

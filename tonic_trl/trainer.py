@@ -145,6 +145,11 @@ class Trainer:
         self.logger, self.path = logger, path if path is not None else getattr(logger, "path", None)
         self.workers = max(environment.batch_size.numel(), 1)
         self.scores, self.lengths = np.zeros(self.workers), np.zeros(self.workers, np.int64)
+        if test_environment is not None and self.test_episodes > 0 and \
+                getattr(test_environment, "max_episode_steps", None) is None:
+            Logger.warning(f"the test env has no step limit, so each of the {self.test_episodes} test episodes "
+                           f"runs until the env ends it (at most {_episode_limit(test_environment):,} steps): "
+                           "give it one (wrap(env, max_episode_steps=N)) or test with Trainer(test_episodes=0)")
 
     def register_hook(self, point, hook):
         if point not in self.hooks:
