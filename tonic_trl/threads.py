@@ -124,21 +124,13 @@ def busy_cores(looks=5, interval=0.01, stat_file="/proc/stat"):
     import time
     counts = []
     for look in range(looks):
-        fields = dict(line.split(None, 1) for line in (_read_lines(stat_file) or []) if " " in line)
+        fields = _read(stat_file) or []
         if "procs_running" not in fields:
             return None
-        counts.append(max(0, int(fields["procs_running"]) - 1))
+        counts.append(max(0, int(fields[fields.index("procs_running") + 1]) - 1))
         if look + 1 < looks:
             time.sleep(interval)
     return sorted(counts)[len(counts) // 2]
-
-
-def _read_lines(file):
-    try:
-        with open(file) as handle:
-            return handle.read().splitlines()
-    except OSError:
-        return None
 
 
 # The cores this process may use.
