@@ -1,4 +1,8 @@
-"""The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints."""
+"""The training loop: a synchronous TorchRL collector, Tonic's epochs, tests, logs and checkpoints.
+
+This file is over 400 lines because its checkpoint, signal and resume code reads and restores the
+loop's own counters (steps, epochs, episode scores, the test env's state) at the loop's edges; the
+env-state helpers it calls live in `envs.state`."""
 
 import os
 import signal
