@@ -3,9 +3,10 @@
 The rule (`default_threads`): a run that has the cores it may use to itself when it starts, on
 the CPU, gives torch up to `ALONE_THREADS` intra-op threads; every other run (other work
 running, a GPU run) gives it one. Each `--parallel` env worker process uses one. The default
-networks are small: two threads speed up a run alone on an idle machine, but as soon as other
-work (another run, a test suite) shares the cores, the threads of every op wait for each other
-and the run slows down several times (benchmark/results/threads.md). Whether the cores are free
+networks are small: for a run alone on an idle machine two threads are a little faster than one
+(1.05x on the README's job), but as soon as other work (another run, a test suite) shares the
+cores, the threads of every op wait for each other and the run slows down several times
+(benchmark/results/threads.md). Whether the cores are free
 is read once, at the start (`busy_cores`: the other runnable tasks, the median of a few looks at
 the kernel's count), so runs started together see each other and take one thread each. The
 count used is recorded in config.yaml and a resume keeps it, so a run's numbers do not depend on
