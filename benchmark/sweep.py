@@ -710,13 +710,10 @@ def plan(args):
     if args.backend == "ray":
         workers, cpus = None, args.cpus_per_run or args.parallel
         threads = args.threads or cpus
-    else:  # the rule's one thread for runs that share the cores; a run alone applies the rule itself
+    else:  # the runs apply tonic_trl/threads.py's rule themselves
         from tonic_trl.threads import default_runs
         workers, cpus = args.workers or default_runs(cores, args.parallel), None
         threads = args.threads
-    at_once = 1 if workers is None else min(workers, len(seeds) * len(agents) * len(envs))
-    if threads is None and args.backend != "ray" and at_once > 1:
-        threads = 1
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     specs = []
     for env_name, env in envs:
@@ -745,12 +742,8 @@ def local_threads(threads, requested, parallel):
     """What the summary line says of a local run's torch threads."""
     if requested is not None:
         return f"{threads} thread(s) (--threads)"
-    if threads is not None:
-        return f"{threads} thread(s) (tonic_trl/threads.py's rule for runs that share the cores)"
-    from tonic_trl.threads import ALONE_THREADS, default_threads
-    alone = default_threads(cpu_count(), parallel, "cpu", 0)
-    return (f"{alone} thread(s) if the machine is otherwise idle at the run's start, else 1 "
-            f"(tonic_trl/threads.py's rule, {cpu_count()} usable core(s), at most {ALONE_THREADS})")
+    from tonic_trl.threads import DEFAULT_THREADS
+    return f"{threads or DEFAULT_THREADS} thread(s) (tonic_trl/threads.py's rule)"
 
 
 def main(argv=None):

@@ -1,21 +1,20 @@
 """Many runs on one machine: K copies of the README's main job started at once, for each system.
 
-    python benchmark/threads.py --steps 2000 --copies 1 2 4 --out benchmark/results/threads.md
+    python benchmark/threads.py --steps 2000 --copies 1 2 4 --rounds 3 --out benchmark/results/threads.md
 
 The job is the README's: TD3 on Pendulum-v1 with 1,000 uniform-random warm-up steps before
 the first update, here for `--steps` env steps (one epoch, its 5 test episodes and one
 checkpoint at the end, as in the README's trainer). Systems, each at its own thread defaults:
-- default: `python -m tonic_trl.train`, no thread flag (tonic_trl/threads.py's rule: 2 threads for
-  a run alone at its start, else 1; the copies of a batch see each other);
+- default: `python -m tonic_trl.train`, no thread flag (tonic_trl/threads.py's rule: 1 thread);
 - threads-N: the same with `--threads N`, for every N from 1 to the usable cores;
 - sb3: Stable-Baselines3's TD3 at its defaults (batch 256, [400, 300] networks, an update
   per env step, torch's own thread count), `learning_starts=1000`; no test episodes;
 - tonic: the original Tonic v0.3's TD3 through benchmark/peers/tonic_v03.py, the same
   replay and exploration settings as tonic_trl's run, torch's own thread count.
 Each system first runs once, untimed, for a few steps, so that no batch pays for a cold
-disk cache or Python's first bytecode compilation. For each K in `--copies`, the systems take turns, the default first; the K copies (seeds
-0..K-1) start together in fresh processes and the next batch starts when all have ended. To
-bound the time on a busy machine, another system's batch is stopped at `--cap` times the
+disk cache or Python's first bytecode compilation. In each of `--rounds` rounds, for each K in
+`--copies`, the systems take turns, the default first; the K copies (seeds 0..K-1) start together
+in fresh processes and the next batch starts when all have ended. To bound the time on a busy machine, another system's batch is stopped at `--cap` times the
 default's batch wall time at that K (or at `--timeout`): its throughput is then reported as
 an upper bound, "< x", and the default's ratio to it as a lower bound, "> r". Each process's environment
 is the script's without OMP_NUM_THREADS, MKL_NUM_THREADS, OMP_WAIT_POLICY and GOMP_SPINCOUNT,
@@ -144,6 +143,8 @@ def main(argv=None):
     parser.add_argument("--cap", type=float, default=1.6,
                         help="stop another system's batch at this many times the default's wall time at that K")
     parser.add_argument("--out", help="write the results' Markdown section here")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="repeat every K's batches this many times, interleaved; ratios per round and their median")
     parser.add_argument("--no-warmup", action="store_true", help="skip each system's untimed first run")
     parser.add_argument("--sb3-run", nargs=2, type=int, metavar=("STEPS", "SEED"), help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -157,27 +158,27 @@ def main(argv=None):
     if not args.no_warmup:
         for system in systems:
             batch(system, 1, WARMUP // 10, os.path.join(args.root, f"warmup-{system}"), args.tonic, args.timeout)
-    for copies in args.copies:
-        timeout = args.timeout
-        for system in systems:
-            load = os.getloadavg()[0]
-            results, wall = batch(system, copies, args.steps, os.path.join(args.root, f"{system}-{copies}"),
-                                  args.tonic, timeout)
-            failed = [code for _, _, code in results if code not in (0, "killed")]
-            cpu = sum(result[1] for result in results if result[1] is not None)
-            done = wall is not None and not failed
-            row = {"system": system, "copies": copies, "wall": wall, "load": load, "failed": failed,
-                   "runs": [result[0] for result in results],
-                   "steps_per_second": copies * args.steps / wall if done else None,
-                   "bound": copies * args.steps / timeout if wall is None and not failed else None,
-                   "cpu_per_step": cpu / (copies * args.steps) if done else None}
-            if system == "default" and done:
-                timeout = min(args.timeout, args.cap * wall)
-            if system == "default":  # the rule's choice, per run
-                row["threads"] = [run_threads(os.path.join(args.root, f"{system}-{copies}", str(seed)))
-                                  for seed in range(copies)]
-            rows.append(row)
-            print(line(row), flush=True)
+    for round_ in range(args.rounds):
+        for copies in args.copies:
+            timeout = args.timeout
+            for system in systems:
+                load = os.getloadavg()[0]
+                folder = os.path.join(args.root, f"{system}-{copies}")
+                results, wall = batch(system, copies, args.steps, folder, args.tonic, timeout)
+                failed = [code for _, _, code in results if code not in (0, "killed")]
+                cpu = sum(result[1] for result in results if result[1] is not None)
+                done = wall is not None and not failed
+                row = {"system": system, "copies": copies, "round": round_, "wall": wall, "load": load,
+                       "failed": failed, "runs": [result[0] for result in results],
+                       "steps_per_second": copies * args.steps / wall if done else None,
+                       "bound": copies * args.steps / timeout if wall is None and not failed else None,
+                       "cpu_per_step": cpu / (copies * args.steps) if done else None}
+                if system == "default" and done:
+                    timeout = min(args.timeout, args.cap * wall)
+                if system == "default":  # the rule's choice, per run
+                    row["threads"] = [run_threads(os.path.join(folder, str(seed))) for seed in range(copies)]
+                rows.append(row)
+                print(line(row), flush=True)
     loads.append(os.getloadavg())
     text = report(rows, args, argv, cores, default, loads, time.monotonic() - began)
     print(text)
@@ -209,43 +210,60 @@ def line(row):
 
 
 def report(rows, args, argv, cores, default, loads, seconds):
-    found = {(row["system"], row["copies"]): row for row in rows}
+    found = {(row["system"], row["copies"], row["round"]): row for row in rows}
+    rounds = range(args.rounds)
 
-    def speed(system, copies):
+    def speed(system, copies, round_):
         """(steps/s, True) measured, (bound, False) for a stopped batch, or (None, True)."""
-        row = found.get((system, copies))
+        row = found.get((system, copies, round_))
         if row is None or row["failed"]:
             return None, True
         return (row["steps_per_second"], True) if row["steps_per_second"] is not None else (row["bound"], False)
 
     def ratio(a, b):
         (a, _), (b, measured) = a, b
-        return "-" if a is None or b is None else f"{'' if measured else '> '}{a / b:.2f}x"
+        return None if a is None or b is None else (a / b, measured)
+
+    def ratios(values):
+        """The median of a K's per-round ratios, then each round's ("> r": a stopped peer)."""
+        shown = [value for value in values if value is not None]
+        if not shown:
+            return "-"
+        def text(value):
+            return f"{'' if value[1] else '> '}{value[0]:.2f}x"
+        middle = sorted(shown)[len(shown) // 2]
+        return text(middle) + ("" if len(shown) == 1 else f" ({', '.join(map(text, shown))})")
+
+    def cpu(copies, round_):
+        row, first = found.get(("default", copies, round_)), found.get(("default", args.copies[0], round_))
+        if row is None or first is None or row["cpu_per_step"] is None or first["cpu_per_step"] is None:
+            return None
+        return row["cpu_per_step"] / first["cpu_per_step"], True
 
     lines = [f"## {time.strftime('%Y-%m-%d')}, commit {commit()}: {args.steps}-step TD3 Pendulum-v1, "
-             f"K = {', '.join(map(str, args.copies))} copies at once", "",
+             f"K = {', '.join(map(str, args.copies))} copies at once, {args.rounds} round(s)", "",
              f"    python benchmark/threads.py {shlex.join(argv)}", "",
              f"Machine: {machine()}, {cores} usable; {versions()}. Load average (1, 5, 15 min) "
              f"{'/'.join(f'{value:.1f}' for value in loads[0])} at the start and "
              f"{'/'.join(f'{value:.1f}' for value in loads[-1])} at the end, {seconds / 60:.0f} min in all; "
              "each row's load is the 1-minute average as its batch started. The default rule gives "
-             f"{default} thread(s) to a run alone at its start here, else 1; each run's count is in its "
-             "config.yaml.", "",
+             f"{default} thread(s); each run's count is in its config.yaml.", "",
              "| K | system | total env steps/s | each run's wall (s) | CPU ms per env step | load |",
              "|---|---|---|---|---|---|", *map(line, rows), ""]
-    fixed = sorted({system for system, _ in found if system.startswith("threads-")})
+    fixed = sorted({system for system, _, _ in found if system.startswith("threads-")})
+    lines.append("Ratios of total throughput: the median over rounds, then each round's.")
+    lines.append("")
     lines.append("| K | default / best fixed | default / sb3 | default / tonic | default CPU per step / K=1's |")
     lines.append("|---|---|---|---|---|")
-    first = found.get(("default", args.copies[0]))
     for copies in args.copies:
-        best = max((speed(system, copies) for system in fixed if speed(system, copies)[0] is not None),
-                   default=(None, True))
-        row = found.get(("default", copies))
-        cpu = "-" if row is None or first is None or row["cpu_per_step"] is None or first["cpu_per_step"] is None \
-            else f"{row['cpu_per_step'] / first['cpu_per_step']:.2f}x"
-        lines.append(f"| {copies} | {ratio(speed('default', copies), best)} | "
-                     f"{ratio(speed('default', copies), speed('sb3', copies))} | "
-                     f"{ratio(speed('default', copies), speed('tonic', copies))} | {cpu} |")
+        def best(round_):
+            return max((speed(system, copies, round_) for system in fixed
+                        if speed(system, copies, round_)[0] is not None), default=(None, True))
+        mine = {round_: speed("default", copies, round_) for round_ in rounds}
+        lines.append(f"| {copies} | {ratios([ratio(mine[r], best(r)) for r in rounds])} | "
+                     f"{ratios([ratio(mine[r], speed('sb3', copies, r)) for r in rounds])} | "
+                     f"{ratios([ratio(mine[r], speed('tonic', copies, r)) for r in rounds])} | "
+                     f"{ratios([cpu(copies, r) for r in rounds])} |")
     return "\n".join(lines) + "\n"
 
 

@@ -65,8 +65,9 @@ def test_sweep_runs_skips_recomputes_and_resumes(tmp_path, capsys):
     assert config["resolved"]["trainer"] == TRAINER and config["resolved"]["seed"] == 0
     log = (root / RUNS[0] / "sweep.log").read_text()
     assert f"(sweep process {os.getpid()})" in log and "==== exit 0" in log
-    # Two runs at once share the cores: the rule's one thread each, passed by the sweep.
-    assert "-m tonic_trl.train" in log and "--threads 1" in log
+    # Two runs at once: each applies train's own rule, one thread, and records it.
+    assert "-m tonic_trl.train" in log and "--threads" not in log
+    assert config["resolved"]["threads"] == 1
     # The final table: one line per agent x env with 2 finished seeds and a score.
     lines = {line.split()[0]: line for line in out.splitlines()[1:]}
     assert set(lines) == {"Pendulum-v1", "MountainCarContinuous-v0"}
@@ -167,11 +168,11 @@ def test_a_failed_run_gives_exit_1_and_is_listed(tmp_path, capsys, monkeypatch):
     (row,) = [line.split() for line in out.splitlines() if line.startswith("Pendulum-v1")]
     assert row == ["Pendulum-v1", "NaNLoss", "0/1", "-"]
     assert "Traceback" not in err and "non-finite" in (path / "sweep.log").read_text()
-    # One run at a time: train's own rule decides, by the load at the run's start; the summary says so.
-    assert "1 worker(s) of 2 thread(s) if the machine is otherwise idle at the run's start, else 1" in err
+    # train's own rule decides; the summary says so.
+    assert "1 worker(s) of 1 thread(s) (tonic_trl/threads.py's rule)" in err
     (threads,) = glob.glob("threads-*.txt", root_dir=root)
     recorded = yaml.safe_load((path / "config.yaml").read_text())["resolved"]["threads"]
-    assert int((root / threads).read_text()) == recorded and recorded in (1, 2)
+    assert int((root / threads).read_text()) == recorded == 1
 
 
 @pytest.mark.parametrize("entry", [["-m", "benchmark.sweep"], [os.path.join("benchmark", "sweep.py")]])

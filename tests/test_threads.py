@@ -29,44 +29,19 @@ def torch_threads():
     torch.set_num_threads(before)
 
 
-# (usable cores, env worker processes, device, cores busy with other work) -> the trainer's default torch threads.
+# (usable cores, env worker processes, device) -> the trainer's default torch threads.
 DEFAULT_TABLE = [
-    (1, 1, "cpu", 0, 1), (2, 1, "cpu", 0, 2), (2, 4, "cpu", 0, 2), (3, 2, "cpu", 0, 2), (16, 1, "cpu", 0, 2),
-    (2, 1, "cpu", 0.4, 2), (2, 1, "cpu", 0.5, 1), (2, 1, "cpu", 1, 1), (16, 1, "cpu", 3, 1), (64, 8, "cpu", 2, 1),
-    (2, 1, "cpu", None, 1), (1, 1, "cuda", 0, 1), (16, 1, "cuda", 0, 1), (16, 8, "cuda:0", 0, 1), (16, 1, "mps", 0, 1),
+    (1, 1, "cpu", 1), (2, 1, "cpu", 1), (2, 4, "cpu", 1), (3, 2, "cpu", 1), (16, 1, "cpu", 1), (64, 8, "cpu", 1),
+    (1, 1, "cuda", 1), (16, 1, "cuda", 1), (16, 8, "cuda:0", 1), (16, 1, "mps", 1),
 ]
 
 
-@pytest.mark.parametrize("cores, workers, device, busy, expected", DEFAULT_TABLE)
-def test_the_default_rule_table(cores, workers, device, busy, expected):
-    assert threads.default_threads(cores, workers, device, busy) == expected
-    assert threads.choose(None, cores, workers, device, busy) == (expected, None)
-    assert threads.choose(1, cores, workers, device, busy) == (1, None)  # a request wins over the rule
-
-
-def test_busy_cores_reads_the_kernels_runnable_count(tmp_path):
-    stat = tmp_path / "stat"
-    stat.write_text("cpu  1 2 3\nprocs_running 4\nprocs_blocked 0\n")
-    assert threads.busy_cores(looks=3, interval=0, stat_file=str(stat)) == 3  # less this process
-    stat.write_text("cpu  1 2 3\n")
-    assert threads.busy_cores(looks=1, stat_file=str(stat)) is None
-    assert threads.busy_cores(looks=1, stat_file=str(tmp_path / "missing")) is None
-    live = threads.busy_cores(looks=1)
-    assert live is None or live >= 0
-
-
-def test_runs_started_together_see_each_other(tmp_path):
-    """Two processes busy on the CPU: a third one's look finds at least one of them running."""
-    spin = "import time\nend = time.monotonic() + 3\nwhile time.monotonic() < end: pass\n"
-    spinners = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
-    try:
-        import time
-        time.sleep(0.5)
-        assert threads.busy_cores(looks=5) >= 1
-    finally:
-        for spinner in spinners:
-            spinner.kill()
-            spinner.wait()
+@pytest.mark.parametrize("cores, workers, device, expected", DEFAULT_TABLE)
+def test_the_default_rule_table(cores, workers, device, expected):
+    assert threads.default_threads(cores, workers, device) == expected
+    assert threads.choose(None, cores, workers, device) == (expected, None)
+    assert threads.choose(1, cores, workers, device) == (1, None)  # a request wins over the rule
+    assert threads.choose(cores, cores, workers, device) == (cores, None)
 
 
 @pytest.mark.parametrize("cores, workers, expected", [(1, 1, 1), (2, 1, 2), (2, 2, 1), (2, 4, 1), (16, 4, 4),
@@ -112,26 +87,17 @@ def test_bad_threads_on_the_command_lines_give_one_line(value, tmp_path, monkeyp
     assert err == f"Error: {error.value}\n" and not out
 
 
-def test_the_rules_count_depends_on_the_load_at_the_start_and_is_kept_on_resume(tmp_path, monkeypatch):
-    """Alone at its start, a run takes the rule's ALONE_THREADS; resumed while other work runs,
-    it keeps the count it used (recorded in config.yaml), so its numbers do not depend on the load."""
-    if threads.usable_cores() < 2:
-        pytest.skip("needs 2 usable cores")
+def test_the_default_is_one_thread_whatever_torch_had_and_is_recorded(tmp_path, monkeypatch):
+    """Without --threads a run sets torch to the rule's one thread, even from torch's own
+    count, and records it; the same command then gives the same numbers on an idle machine and
+    a busy one (the rule reads nothing of the machine's load)."""
     monkeypatch.chdir(tmp_path)
-    trainer = "tonic_trl.Trainer(steps={}, epoch_steps=100, test_episodes=1, show_progress=False)"
-    monkeypatch.setattr(threads, "busy_cores", lambda: 0)
-    assert train_main(["--agent", RANDOM, "--environment", PENDULUM, "--trainer", trainer.format(100)]) == 0
-    assert torch.get_num_threads() == threads.ALONE_THREADS
+    trainer = "tonic_trl.Trainer(steps=100, epoch_steps=100, test_episodes=1, show_progress=False)"
+    torch.set_num_threads(2)
+    assert train_main(["--agent", RANDOM, "--environment", PENDULUM, "--trainer", trainer]) == 0
+    assert torch.get_num_threads() == threads.DEFAULT_THREADS == 1
     config = yaml.safe_load(open(tmp_path / "Pendulum-v1" / "UniformRandom" / "0" / "config.yaml"))
-    assert config["threads"] is None and config["resolved"]["threads"] == threads.ALONE_THREADS
-    monkeypatch.setattr(threads, "busy_cores", lambda: 3)
-    torch.set_num_threads(1)
-    run = os.path.join("Pendulum-v1", "UniformRandom", "0")
-    assert train_main(["--path", run, "--trainer", trainer.format(200)]) == 0
-    assert torch.get_num_threads() == threads.ALONE_THREADS
-    assert train_main(["--agent", RANDOM, "--environment", PENDULUM, "--name", "Busy",
-                       "--trainer", trainer.format(100)]) == 0
-    assert torch.get_num_threads() == 1  # a new run beside other work
+    assert config["threads"] is None and config["resolved"]["threads"] == 1
 
 
 def test_usable_cores_follow_the_cgroup_quota(tmp_path, monkeypatch):

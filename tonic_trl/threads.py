@@ -1,16 +1,14 @@
 """How many CPU threads torch uses in a tonic_trl process: the one place of the rule.
 
-The rule (`default_threads`): a run that has the cores it may use to itself when it starts, on
-the CPU, gives torch up to `ALONE_THREADS` intra-op threads; every other run (other work
-running, a GPU run) gives it one. Each `--parallel` env worker process uses one. The default
-networks are small: for a run alone on an idle machine two threads are a little faster than one
-(1.05x on the README's job), but as soon as other work (another run, a test suite) shares the
-cores, the threads of every op wait for each other and the run slows down several times
-(benchmark/results/threads.md). Whether the cores are free
-is read once, at the start (`busy_cores`: the other runnable tasks, the median of a few looks at
-the kernel's count), so runs started together see each other and take one thread each. The
-count used is recorded in config.yaml and a resume keeps it, so a run's numbers do not depend on
-what else ran when it resumed.
+The rule (`default_threads`): without `--threads N`, a run gives torch one intra-op thread, on
+every device, and so does each `--parallel` env worker process. The default networks are small:
+as soon as other work (another run, a test suite) shares the cores, the threads of every op wait
+for each other and a run slows down several times, while two threads gain only 1.05x for a run
+alone on an idle machine (benchmark/results/threads.md). The rule is a pure function of the
+run's settings, never of what else runs when it starts: a thread count changes the order of
+float sums, so a rule that read the machine's load would give one command different numbers on
+a busy machine and on an idle one. The count used is recorded in config.yaml and a resume keeps
+it.
 More threads are for `--threads N`, which is kept to the cores this process may use (its CPU
 affinity, lowered by a cgroup CPU quota).
 OpenMP threads wait passively (`OMP_WAIT_POLICY=PASSIVE` unless it is set): a waiting thread
@@ -27,28 +25,22 @@ import weakref
 COUNT_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 WAIT_POLICY_VARIABLE = "OMP_WAIT_POLICY"
 WORKER_THREADS = 1
-ALONE_THREADS = 2  # the most measured on this project's machines (benchmark/results/threads.md)
-ALONE_BUSY = 0.5  # cores kept busy by other work below which a run counts as alone
+DEFAULT_THREADS = 1
 
 
 class ThreadsError(ValueError):
     """A thread count that can't be used; the message says which and why."""
 
 
-def default_threads(cores, workers, device, busy=0.0):
+def default_threads(cores, workers, device):
     """The trainer's torch thread count when none is asked for, from the cores this process may
-    use, its number of env worker processes, the agent's device ('cpu', 'cuda', ...) and how many
-    cores other work kept busy as the run started (`busy_cores`; None: unknown): up to
-    `ALONE_THREADS` for a CPU run that has its cores to itself (less than half a core busy),
-    else one (the module's docstring says why). The workers step while the trainer waits for
-    them, so they do not count against it. `cores` bounds a count asked for (`choose`);
-    `default_runs` counts the workers."""
+    use, its number of env worker processes and the agent's device ('cpu', 'cuda', ...):
+    `DEFAULT_THREADS` (the module's docstring says why). The workers step while the trainer
+    waits for them, so they do not count against it. `cores` bounds a count asked for
+    (`choose`); `default_runs` counts the workers."""
     if cores < 1 or workers < 1:
         raise ValueError(f"cores and workers must be at least 1, not {cores} and {workers}")
-    if str(device).split(":")[0] != "cpu":  # a GPU run's CPU work (envs, acting glue) is small
-        return 1
-    alone = busy is not None and busy < ALONE_BUSY
-    return min(cores, ALONE_THREADS) if alone else 1
+    return DEFAULT_THREADS
 
 
 def default_runs(cores, workers):
@@ -72,12 +64,12 @@ def parse(value, flag="--threads"):
     return count
 
 
-def choose(requested, cores, workers, device, busy=0.0):
+def choose(requested, cores, workers, device):
     """(threads, warning): the requested count (see `parse`) kept to `cores`, or the default
     rule's; `warning` is a line saying what is used instead of the request, else None."""
     requested = parse(requested)
     if requested is None:
-        return default_threads(cores, workers, device, busy), None
+        return default_threads(cores, workers, device), None
     if requested > cores:
         return cores, (f"--threads {requested} is more than the {cores} core(s) this process may use "
                        f"(its CPU affinity and cgroup quota): using {cores} thread(s)")
@@ -87,9 +79,7 @@ def choose(requested, cores, workers, device, busy=0.0):
 def configure(requested, workers=1, device="cpu"):
     """Chooses the trainer's thread count (`choose`, on this process's usable cores), warns
     when it is not the requested one, applies it (`apply`) and returns it."""
-    device = str(device or "cpu")
-    busy = busy_cores() if parse(requested) is None and device.startswith("cpu") else 0.0
-    threads, warning = choose(requested, usable_cores(), workers, device, busy)
+    threads, warning = choose(requested, usable_cores(), workers, str(device or "cpu"))
     if warning is not None:
         from tonic_trl.logger import Logger
         Logger.warning(warning)
@@ -115,23 +105,6 @@ def for_worker():
 def passive_wait():
     """OMP_WAIT_POLICY=PASSIVE unless it is set; effective for torch only before it loads."""
     os.environ.setdefault(WAIT_POLICY_VARIABLE, "PASSIVE")
-
-
-# What else runs.
-def busy_cores(looks=5, interval=0.01, stat_file="/proc/stat"):
-    """How many cores other work keeps busy now: the kernel's count of runnable tasks
-    (`procs_running`), less this process's running thread, the median of `looks` looks
-    `interval` seconds apart; None where the kernel does not say."""
-    import time
-    counts = []
-    for look in range(looks):
-        fields = _read(stat_file) or []
-        if "procs_running" not in fields:
-            return None
-        counts.append(max(0, int(fields[fields.index("procs_running") + 1]) - 1))
-        if look + 1 < looks:
-            time.sleep(interval)
-    return sorted(counts)[len(counts) // 2]
 
 
 # The cores this process may use.
