@@ -151,15 +151,16 @@ def test_actor_rollout_call_equals_the_actor(agent_class, exploration):
     one, two = agent_class(), agent_class()
     one.initialize(observation_spec, action_spec, seed=3)
     two.initialize(observation_spec, action_spec, seed=3)
-    actor = two.model.actor  # (SAC acts through an exploration module around it)
+    actor = two.test_policy  # the actor's sampler (SAC acts through an exploration module around one)
+    assert isinstance(actor, models.Sampler)
     rollout_call = fast_calls.acting_call(actor)
     assert rollout_call is not actor
     with set_exploration_type(exploration), torch.inference_mode():
         for _ in range(3):
             inputs = _td()
-            expected = one.model.actor(inputs.clone())["action"]
+            expected = one.test_policy(inputs.clone())["action"]
             assert torch.equal(rollout_call(inputs.clone())["action"], expected)
-    assert torch.equal(one.model.actor.generator.get_state(), actor.generator.get_state())
+    assert torch.equal(one.test_policy.generator.get_state(), actor.generator.get_state())
     # With gradient, it runs without, as the actor does.
     assert not rollout_call(_td())["action"].requires_grad
 

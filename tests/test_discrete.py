@@ -101,7 +101,7 @@ def test_categorical_actor_samples_the_softmax_and_acts_greedily_in_tests():
     logits = torch.tensor([[2.0, 0.0, -1.0]]).log_softmax(-1)
     network = torch.nn.Module()
     network.forward = lambda observation: logits.expand(len(observation), 3)
-    actor = models.CategoricalActor(network, seed=0)
+    actor = models.CategoricalActor(network).acting(0)
     batch = TensorDict({"observation": torch.zeros(20000, 4)}, batch_size=[20000])
     with set_exploration_type(ExplorationType.RANDOM):
         counts = torch.bincount(actor(batch.clone()).get("action"), minlength=3) / 20000

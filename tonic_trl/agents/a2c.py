@@ -79,8 +79,8 @@ class A2C(Agent):
         self.place(self.model, self.loss)
         self.compile_calls(self.loss, "critic_loss", "actor_loss")
         actor = self.model.actor
-        own = isinstance(actor, models.SamplingActor)  # which draws from its own generators
-        self.policy = actor.reseed(seeding.derive(seed, 1)) if own else actor
+        own = isinstance(actor, models.SamplingActor)  # which acts through samplers with their own generators
+        self.policy = actor.acting(seeding.derive(seed, 1)) if own else actor
         self.test_policy = actor.acting(seeding.derive(seed, 2)) if own else actor
         self.replay.initialize(seeding.derive(seed, 3), self.device)
         self.actor_optimizer = self.actor_optimizer_fn(self.model.actor.parameters())

@@ -49,7 +49,7 @@ class MPO(ddpg.DDPG):
         # stands in DDPG's "exploration" place: the loop sets its (unused) step counter and
         # saves its generator with the agent.
         actor = self.model.actor
-        self.exploration = actor.reseed(seeding.derive(seed, 2)) if isinstance(actor, models.GaussianActor) else actor
+        self.exploration = actor.acting(seeding.derive(seed, 2)) if isinstance(actor, models.SamplingActor) else actor
         return self.exploration, self.exploration
 
     def _actor_step(self, batch):

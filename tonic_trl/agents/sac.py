@@ -22,7 +22,7 @@ class SAC(ddpg.DDPG):
     20k steps, then samples of the policy; test action tanh(mean).
 
     `model`'s actor is a ProbabilisticActor (e.g. TorchRL's with TanhNormal; tonic_trl's
-    `GaussianActor` samples from its own generator). `lr` is the one Adam learning rate of
+    `GaussianActor` acts through a sampler with its own generator). `lr` is the one Adam learning rate of
     actor and critics: 3e-4 as Tonic's torch SAC (and SB3/CleanRL); the published Tonic
     benchmark (TensorFlow) used `lr=1e-3`. `alpha="auto"` learns the entropy coefficient
     (from 1, towards entropy -|A|), saved in checkpoints with its optimizer state (it
@@ -40,7 +40,7 @@ class SAC(ddpg.DDPG):
         return [*super()._actor_parameters(), *([self.loss.log_alpha] if self.loss.learn_alpha else [])]
 
     def _policies(self, action_size, seed):
-        # The exploration samples the policy; tonic_trl's actor draws from its own generator.
+        # The exploration samples the policy: tonic_trl's actor through its sampler (own generator).
         actor = self.model.actor
-        test_policy = actor.reseed(seeding.derive(seed, 3)) if isinstance(actor, models.GaussianActor) else actor
+        test_policy = actor.acting(seeding.derive(seed, 3)) if isinstance(actor, models.SamplingActor) else actor
         return test_policy, self.exploration.initialize(test_policy, action_size, seeding.derive(seed, 2))

@@ -91,19 +91,19 @@ def _chain(steps):
 
 # Acting: the collector's calls of a policy during one rollout.
 def acting_call(module):
-    """A function equal to `module(tensordict)` for one rollout: tonic_trl's deterministic and
-    Gaussian actors acting through their flattened network, an exploration (or another
+    """A function equal to `module(tensordict)` for one rollout: tonic_trl's DeterministicActor
+    and Samplers acting through their flattened network, an exploration (or another
     wrapper in `WRAPPERS`) acting through its policy's acting call; any other module, or one
     with hooks or a forward of its own, is itself."""
     from tonic_trl.explorations import NoActionNoise
-    from tonic_trl.models.policies import DeterministicActor, GaussianActor
+    from tonic_trl.models.policies import DeterministicActor, Sampler
     if not callable_directly(module):
         return module
     forward = type(module).forward
     if forward is DeterministicActor.forward:
         return functools.partial(module._act, network=flattened(module.module))
-    if forward is GaussianActor.forward:
-        return functools.partial(module._act, network=flattened(module.network))
+    if forward is Sampler.forward:
+        return functools.partial(module._act, network=flattened(module.module))
     if forward is NoActionNoise.forward or forward in WRAPPERS:
         inner = acting_call(module.policy)
         return module if inner is module.policy else functools.partial(module._act, policy=inner)

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from tonic_trl.models.ensemble import Ensemble
-from tonic_trl.models.policies import GaussianActor
+from tonic_trl.models.policies import SamplingActor
 
 
 def stacked(network):
@@ -42,8 +42,8 @@ def entry(tensordict, key, reader):
 
 def distribution(actor, tensordict):
     """pi(. | s) of a ProbabilisticActor (a stock one writes its distribution's parameters
-    into the TensorDict it is given: it gets a shallow copy)."""
-    if isinstance(actor, GaussianActor):
+    into the TensorDict it is given: it gets a shallow copy; tonic_trl's writes none)."""
+    if isinstance(actor, SamplingActor):
         return actor.get_dist(tensordict)
     return actor.get_dist(tensordict.select(*actor.in_keys))
 

@@ -15,11 +15,13 @@ __all__ = ["MLP", "Network", "ObservationEncoder", "ObservationActionEncoder", "
            "DetachedScaleGaussianPolicyHead", "CategoricalPolicyHead", "QValueHead"]
 
 from tonic_trl.models.actor_critics import ActorCritic  # noqa: E402
-from tonic_trl.models.policies import (Categorical, CategoricalActor, DeterministicActor, GaussianActor,  # noqa: E402
-                                      Normal, SamplingActor, TanhNormal)
+from tonic_trl.models.policies import (Categorical, CategoricalActor, CategoricalSampler,  # noqa: E402
+                                      DeterministicActor, GaussianActor, GaussianSampler, Normal, Sampler,
+                                      SamplingActor, TanhNormal)
 from tonic_trl.models.q_values import DecoupledGreedyActor, GreedyActor, bin_values, value_bins  # noqa: E402
 
-__all__ += ["ActorCritic", "DeterministicActor", "GaussianActor", "CategoricalActor", "SamplingActor", "Normal",
+__all__ += ["ActorCritic", "DeterministicActor", "GaussianActor", "CategoricalActor", "SamplingActor", "Sampler",
+            "GaussianSampler", "CategoricalSampler", "Normal",
             "TanhNormal", "Categorical", "GreedyActor", "DecoupledGreedyActor", "bin_values", "value_bins"]
 
 from tonic_trl.models.ensemble import Ensemble, EnsembleValue, StackedLinear  # noqa: E402

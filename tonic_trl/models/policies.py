@@ -1,9 +1,11 @@
-"""The actors: lean subclasses of TorchRL's TensorDictModule and ProbabilisticActor.
+"""The actors, subclasses of TorchRL's TensorDictModule and ProbabilisticActor, and the
+samplers the agents act with.
 
-Their `forward` does only what acting needs (no distribution object, no key plumbing:
-a stock ProbabilisticActor's per-step cost dominates on-policy collection with 64x64
-networks, benchmark/results/speed_offpolicy.md); the losses read them through `get_dist` or their
-module, as they read any TorchRL actor.
+`GaussianActor` and `CategoricalActor` are ProbabilisticActors with TorchRL's own forward (it
+writes the distribution's parameters, the action, and its log-prob when asked); the losses read
+them through `get_dist`, as they read any TorchRL actor. An agent acts through `actor.acting(seed)`:
+a `Sampler`, a TensorDictModule over the same network that writes the action only, drawn from its
+own generator, so that a run's actions depend on its seed alone and resume exactly.
 """
 
 import functools
@@ -115,20 +117,20 @@ class Categorical(distributions.Categorical):
 
 
 class SamplingActor(ProbabilisticActor):
-    """A ProbabilisticActor over `network` (observation -> the distribution's parameters,
-    named `parameter_keys`) that draws its samples from its own generator (saved in its
-    state_dict). `get_dist` builds the distribution straight from the network;
-    `reseed(seed)` restarts the generator; `acting(seed)` (in the subclasses) gives another
-    actor over the same network with its own generator."""
+    """A ProbabilisticActor over `network` (observation -> the distribution's parameters, named
+    `parameter_keys`), with TorchRL's forward. `get_dist` builds the distribution straight from
+    the network (the parameters are not written into the TensorDict); `acting(seed)` gives the
+    policy to act with (`sampler_class`, over the same network)."""
 
     parameter_keys = ()
+    sampler_class = None
 
-    def __init__(self, network, distribution_class, seed=None, in_keys=("observation",), out_keys=("action",)):
+    def __init__(self, network, distribution_class, in_keys=("observation",), out_keys=("action",),
+                 return_log_prob=False):
         module = TensorDictModule(network, in_keys=list(in_keys), out_keys=list(self.parameter_keys))
         super().__init__(module, in_keys=list(self.parameter_keys), out_keys=list(out_keys),
-                         distribution_class=distribution_class)
+                         distribution_class=distribution_class, return_log_prob=return_log_prob)
         self.observation_keys, self.action_key = list(in_keys), out_keys[0]
-        self.generator = seeding.generator(seed, devices.device_of(network))
 
     @property
     def network(self):
@@ -138,25 +140,42 @@ class SamplingActor(ProbabilisticActor):
     def distribution_class(self):
         return self.module[-1].distribution_class
 
+    def get_dist(self, tensordict, *args, **kwargs):
+        parameters = self.network(*(tensordict.get(key) for key in self.observation_keys))
+        return self.distribution_class(*(parameters if isinstance(parameters, tuple) else (parameters,)))
+
+    def acting(self, seed):
+        """A `sampler_class` over this actor's network, drawing from a generator seeded with `seed`."""
+        return self.sampler_class(self.network, self.distribution_class, seed, self.observation_keys,
+                                  [self.action_key])
+
+
+class Sampler(TensorDictModule):
+    """The policy an agent acts with: `network`'s distribution sampled under
+    ExplorationType.RANDOM, from its own generator (saved in its state_dict), and its
+    deterministic sample otherwise. It writes the action only, not clipped (the env clips, the
+    replay keeps the raw samples); it is no ProbabilisticActor, since it writes neither the
+    parameters nor a log-prob. `reseed(seed)` restarts the generator."""
+
+    def __init__(self, network, distribution_class, seed=None, in_keys=("observation",), out_keys=("action",)):
+        super().__init__(network, in_keys=list(in_keys), out_keys=list(out_keys))
+        self.distribution_class = distribution_class
+        self.generator = seeding.generator(seed, devices.device_of(network))
+
     def reseed(self, seed):
-        """Restarts the acting noise from `seed`; returns the actor."""
-        self.generator = seeding.generator(seed, devices.device_of(self.network))  # on the weights' device
+        """Restarts the acting noise from `seed`; returns the sampler."""
+        self.generator = seeding.generator(seed, devices.device_of(self.module))  # on the weights' device
         return self
 
-    def parameters_of(self, tensordict):
-        """The network's output for the observations of `tensordict`."""
-        network, keys, _ = self._parts()
-        return network(*(tensordict.get(key) for key in keys))
+    def forward(self, tensordict, *args, **kwargs):
+        return self._act(tensordict, self.module)
 
-    def _parts(self):
-        """(network, observation keys, distribution class), read once: the module lookups
-        behind `network` and `distribution_class` cost more than the arithmetic of one
-        acting step. (A deep copy copies the cache with the modules it points to.)"""
-        parts = self.__dict__.get("_parts_cache")
-        if parts is None:
-            parts = (self.network, tuple(self.observation_keys), self.distribution_class)
-            self.__dict__["_parts_cache"] = parts
-        return parts
+    @without_grad
+    def _act(self, tensordict, network):
+        parameters = network(*(tensordict.get(key) for key in self.in_keys))
+        random = exploration_type() == ExplorationType.RANDOM
+        tensordict.set(self.out_keys[0], self.sample(parameters, random))
+        return tensordict
 
     def get_extra_state(self):
         return {"generator": self.generator.get_state()}
@@ -165,59 +184,42 @@ class SamplingActor(ProbabilisticActor):
         seeding.set_generator_state(self.generator, state["generator"])
 
 
+class GaussianSampler(Sampler):
+    """Samples Normal or TanhNormal from (loc, scale): loc + scale * noise (then tanh)."""
+
+    def sample(self, parameters, random):
+        loc, scale = parameters
+        if random:
+            loc = loc + scale * torch.randn(loc.shape, generator=self.generator, device=loc.device)
+        return torch.tanh(loc) if self.distribution_class is TanhNormal else loc
+
+
+class CategoricalSampler(Sampler):
+    """Samples a Categorical from its logits [..., n]: an int64 index [...], the argmax when not random."""
+
+    def sample(self, logits, random):
+        if not random:
+            return logits.argmax(-1)
+        probabilities = torch.softmax(logits, -1).reshape(-1, logits.shape[-1])
+        return torch.multinomial(probabilities, 1, generator=self.generator).reshape(logits.shape[:-1])
+
+
 class GaussianActor(SamplingActor):
-    """A SamplingActor over `Normal` or `TanhNormal` (the network gives (loc, scale)).
-    Acting (`forward`): under ExplorationType.RANDOM a sample, otherwise the deterministic
-    sample; only the action is written, not clipped (the env clips, the replay keeps the raw
-    samples)."""
+    """A SamplingActor over `Normal` or `TanhNormal` (the network gives (loc, scale))."""
 
     parameter_keys = ("loc", "scale")
+    sampler_class = GaussianSampler
 
-    def __init__(self, network, distribution_class=Normal, seed=None, in_keys=("observation",),
-                 out_keys=("action",)):
-        super().__init__(network, distribution_class, seed, in_keys, out_keys)
-
-    def acting(self, seed):
-        return GaussianActor(self.network, self.distribution_class, seed, self.observation_keys, [self.action_key])
-
-    def get_dist(self, tensordict, *args, **kwargs):
-        return self._parts()[2](*self.parameters_of(tensordict))
-
-    def forward(self, tensordict, *args, **kwargs):
-        return self._act(tensordict, self._parts()[0])
-
-    @without_grad
-    def _act(self, tensordict, network):
-        _, keys, distribution_class = self._parts()
-        loc, scale = network(*(tensordict.get(key) for key in keys))
-        if exploration_type() == ExplorationType.RANDOM:
-            loc = loc + scale * torch.randn(loc.shape, generator=self.generator, device=loc.device)
-        tensordict.set(self.action_key, torch.tanh(loc) if distribution_class is TanhNormal else loc)
-        return tensordict
+    def __init__(self, network, distribution_class=Normal, in_keys=("observation",), out_keys=("action",),
+                 return_log_prob=False):
+        super().__init__(network, distribution_class, in_keys, out_keys, return_log_prob)
 
 
 class CategoricalActor(SamplingActor):
-    """A SamplingActor over `Categorical` (the network gives logits [..., n]): acting writes
-    an int64 index [...], under ExplorationType.RANDOM a sample, otherwise the argmax."""
+    """A SamplingActor over `Categorical` (the network gives logits [..., n]; actions are int64 indices)."""
 
     parameter_keys = ("logits",)
+    sampler_class = CategoricalSampler
 
-    def __init__(self, network, seed=None, in_keys=("observation",), out_keys=("action",)):
-        super().__init__(network, Categorical, seed, in_keys, out_keys)
-
-    def acting(self, seed):
-        return CategoricalActor(self.network, seed, self.observation_keys, [self.action_key])
-
-    def get_dist(self, tensordict, *args, **kwargs):
-        return Categorical(self.parameters_of(tensordict))
-
-    @without_grad
-    def forward(self, tensordict, *args, **kwargs):
-        logits = self.parameters_of(tensordict)
-        if exploration_type() == ExplorationType.RANDOM:
-            probabilities = torch.softmax(logits, -1).reshape(-1, logits.shape[-1])
-            action = torch.multinomial(probabilities, 1, generator=self.generator).reshape(logits.shape[:-1])
-        else:
-            action = logits.argmax(-1)
-        tensordict.set(self.action_key, action)
-        return tensordict
+    def __init__(self, network, in_keys=("observation",), out_keys=("action",), return_log_prob=False):
+        super().__init__(network, Categorical, in_keys, out_keys, return_log_prob)
