@@ -7,7 +7,7 @@ checkpoints hold the same agent, generators and envs. A run is stopped in one of
 "kill", `kill -9` of its process (a subprocess) from the checkpoint hook; "stop", a
 KeyboardInterrupt raised in the same hook of an in-process run, which leaves the same files
 at a fraction of the cost (no interpreter start). The default suite runs every agent at 1x1
-with "stop", TD3 and PPO with "kill", and TD3 at 2x2 with "kill"; `-m slow` runs the whole
+with "stop", TD3 and PPO with "kill", and TD3 at 2x2 with "stop"; `-m slow` runs the whole
 matrix with "kill" (benchmark/results/reliability.md records it).
 
 Schedules are short (400 steps at 1x1 and 800 at 2x2, a checkpoint halfway, 4 epochs,
@@ -113,7 +113,7 @@ def check_exact_resume(agent, layout, stop):
 
 
 DEFAULT = [(agent, "1x1", "stop") for agent in AGENTS if agent not in ("TD3", "PPO")] + [
-    ("TD3", "1x1", "kill"), ("PPO", "1x1", "kill"), ("TD3", "2x2", "kill")]
+    ("TD3", "1x1", "kill"), ("PPO", "1x1", "kill"), ("TD3", "2x2", "stop")]
 
 
 @pytest.mark.parametrize("agent, layout, stop", DEFAULT)

@@ -339,6 +339,7 @@ def ray_head():
         subprocess.run(["rm", "-rf", temp_dir])
 
 
+@pytest.mark.slow  # the README's Ray block runs a sweep on Ray in the default suite (test_readme_blocks.py)
 def test_ray_backend_runs_the_sweep_as_ray_tasks(tmp_path, ray_head):
     """Through `python -m benchmark.sweep`, against the Ray instance at 127.0.0.1."""
     assert ray_head.startswith("127.0.0.1:")
