@@ -25,6 +25,7 @@ import yaml
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)  # benchmark/ is not installed: it lives in the repository
 from benchmark import sweep  # noqa: E402
+from benchmark.sweeping import backends, inputs, runs  # noqa: E402
 from helpers import read_log, without_time  # noqa: E402
 
 TRAINER = ("tonic_trl.Trainer(steps=400, epoch_steps=200, save_steps=200, test_episodes=1, "
@@ -129,7 +130,7 @@ def test_moving_a_run_aside_hides_its_log_from_plot(tmp_path):
     path.mkdir(parents=True)
     (path / "log.csv").write_text("train/steps\n200\n")
     for _ in range(2):  # a second one with the same stamp goes next to the first
-        target = sweep.move_aside(spec)
+        target = runs.move_aside(spec)
         assert not path.exists() and os.path.isfile(os.path.join(target, "log.csv.discarded"))
         path.mkdir(parents=True)
         (path / "log.csv").write_text("train/steps\n200\n")
@@ -138,10 +139,10 @@ def test_moving_a_run_aside_hides_its_log_from_plot(tmp_path):
 
 
 def test_seeds():
-    assert sweep.parse_seeds(["0-3"]) == [0, 1, 2, 3]
-    assert sweep.parse_seeds(["0,2,5"]) == [0, 2, 5]
-    assert sweep.parse_seeds(["0-2,7", "1", "9"]) == [0, 1, 2, 7, 9]
-    assert sweep.parse_seeds(["4-4"]) == [4]
+    assert inputs.parse_seeds(["0-3"]) == [0, 1, 2, 3]
+    assert inputs.parse_seeds(["0,2,5"]) == [0, 2, 5]
+    assert inputs.parse_seeds(["0-2,7", "1", "9"]) == [0, 1, 2, 7, 9]
+    assert inputs.parse_seeds(["4-4"]) == [4]
 
 
 NAN_HEADER = """
@@ -197,19 +198,19 @@ def test_dry_run_prints_the_exact_commands_and_runs_nothing(tmp_path, capsys):
         f"cd {root} && {sys.executable} -m tonic_trl.train "
         "--agent 'tonic_trl.agents.NormalRandom()' --environment 'tonic_trl.envs.Gym(\"Pendulum-v1\")' "
         f"--trainer '{TRAINER}' --seed 0 --name NormalRandom --environment_name Pendulum-v1")
-    runs = set()
+    planned = set()
     for line in lines:
         words = shlex.split(line.split(" && ", 1)[1])
         flags = dict(zip(words[3::2], words[4::2]))
         assert words[:3] == [sys.executable, "-m", "tonic_trl.train"] and "--threads" not in flags
         assert flags["--trainer"] == TRAINER
-        runs.add((flags["--name"], flags["--agent"], flags["--environment_name"], flags["--environment"],
+        planned.add((flags["--name"], flags["--agent"], flags["--environment_name"], flags["--environment"],
                   flags["--seed"]))
     agents = {("NormalRandom", "tonic_trl.agents.NormalRandom()"), ("Still", "tonic_trl.agents.Constant()")}
     envs = {("Pendulum-v1", 'tonic_trl.envs.Gym("Pendulum-v1")'),
             ("walker-walk", 'tonic_trl.envs.ControlSuite("walker-walk")'),
             ("HopperBulletEnv-v0", 'tonic_trl.envs.Bullet("HopperBulletEnv-v0")')}
-    assert runs == {(*agent, *env, seed) for agent in agents for env in envs for seed in ("0", "2")}
+    assert planned == {(*agent, *env, seed) for agent in agents for env in envs for seed in ("0", "2")}
     assert not root.exists()
 
 
@@ -280,7 +281,7 @@ def test_bad_input_gives_exit_2_and_one_line(tmp_path, capsys, monkeypatch, case
         listener = socket.socket()
         listener.bind(("127.0.0.1", 0))
         listener.listen(4)
-        monkeypatch.setattr(sweep, "PROBE_SECONDS", 1)
+        monkeypatch.setattr(backends, "PROBE_SECONDS", 1)
         extra = [f"127.0.0.1:{listener.getsockname()[1]}" if word == "SILENT" else word for word in extra]
     argv = ["--agents", "NormalRandom", "--environments", PENDULUM, "--trainer", TRAINER,
             "--root", str(tmp_path / "runs")]
@@ -344,7 +345,7 @@ def test_ray_backend_runs_the_sweep_as_ray_tasks(tmp_path, ray_head):
     """Through `python -m benchmark.sweep`, against the Ray instance at 127.0.0.1."""
     assert ray_head.startswith("127.0.0.1:")
     host, port = ray_head.split(":")
-    assert sweep.answers_grpc(host, int(port))  # the probe that tells a silent port from Ray's head
+    assert backends.answers_grpc(host, int(port))  # the probe that tells a silent port from Ray's head
     root = tmp_path / "runs"
     driver = subprocess.Popen([sys.executable, "-m", "benchmark.sweep",
                                *arguments(root, "--backend", "ray", "--address", ray_head, "--cpus-per-run", "1")],

@@ -27,7 +27,7 @@ import subprocess
 import sys
 import time
 
-from benchmark.sweep import parse_seeds
+from benchmark.sweeping.inputs import parse_seeds
 
 ADAPTER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "tonic_v03.py")
 AGENTS = ("A2C", "TRPO", "PPO", "DDPG", "D4PG", "TD3", "SAC", "MPO")
