@@ -18,9 +18,9 @@ Systems (all on one thread, torch.set_num_threads(1)):
 
 - tonic_trl-80-other (with `--other PATH`): tonic_trl-80 run from another checkout (e.g. the
   code before a change), for paired before/after ratios.
-- tonic_trl-80-fast-off, tonic_trl-80-without-calls, tonic_trl-80-without-adam: tonic_trl-80
-  with the fast layer off (`TONIC_TRL_FAST=0`) or without one of its tricks
-  (`TONIC_TRL_FAST_WITHOUT=calls` / `adam`): what the layer and each trick buy.
+- tonic_trl-80-fast-off, tonic_trl-80-without-{calls,adam,collector,env}: tonic_trl-80 with
+  the fast layer off (`TONIC_TRL_FAST=0`) or without one of its tricks
+  (`TONIC_TRL_FAST_WITHOUT=calls` ...): what the layer and each trick buy.
 
 Each measurement runs in a fresh process; the systems are interleaved (A B C D D C B A
 ...) and the table shows medians over rounds, so machine noise hits all of them alike. Wall
@@ -43,7 +43,9 @@ SYSTEMS = ("tonic_trl", "tonic_trl-80", "sb3", "pure_torch")
 OTHER = "tonic_trl-80-other"  # tonic_trl-80 run from the checkout given with --other
 LAYER = {"tonic_trl-80-fast-off": {"TONIC_TRL_FAST": "0"},  # tonic_trl-80, the fast layer off or in part
          "tonic_trl-80-without-calls": {"TONIC_TRL_FAST_WITHOUT": "calls"},
-         "tonic_trl-80-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"}}
+         "tonic_trl-80-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"},
+         "tonic_trl-80-without-collector": {"TONIC_TRL_FAST_WITHOUT": "collector"},
+         "tonic_trl-80-without-env": {"TONIC_TRL_FAST_WITHOUT": "env"}}
 
 
 def steady(result):
