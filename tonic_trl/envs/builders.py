@@ -141,18 +141,23 @@ def build(factory, name, default_limit, terminal_timeouts=False, time_feature=Fa
 def Gym(name, terminal_timeouts=False, time_feature=False, max_episode_steps="default",
         scaled_actions=True, observation_keys=None, **kwargs):
     """A gymnasium env by id, e.g. `Gym("HalfCheetah-v5")`."""
-    limit = _gym_limit(name)
-    factory = functools.partial(_make_gym, name, kwargs, observation_keys)
-    return build(factory, name, lambda raw: limit, terminal_timeouts, time_feature,
-                 max_episode_steps, scaled_actions)
+    return _registered(_make_gym, name, terminal_timeouts, time_feature, max_episode_steps, scaled_actions,
+                       observation_keys, kwargs)
 
 
 def Bullet(name, terminal_timeouts=False, time_feature=False, max_episode_steps="default",
            scaled_actions=True, observation_keys=None, **kwargs):
     """A PyBullet env from pybullet_envs_gymnasium, e.g. `Bullet("AntBulletEnv-v0")`."""
     _register_bullet()
+    return _registered(_make_bullet, name, terminal_timeouts, time_feature, max_episode_steps, scaled_actions,
+                       observation_keys, kwargs)
+
+
+def _registered(make, name, terminal_timeouts, time_feature, max_episode_steps, scaled_actions, observation_keys,
+                kwargs):
+    """An env of gymnasium's registry made by `make`, its limit the registry's."""
     limit = _gym_limit(name)
-    factory = functools.partial(_make_bullet, name, kwargs, observation_keys)
+    factory = functools.partial(make, name, kwargs, observation_keys)
     return build(factory, name, lambda raw: limit, terminal_timeouts, time_feature,
                  max_episode_steps, scaled_actions)
 
