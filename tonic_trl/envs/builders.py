@@ -12,6 +12,9 @@ the fast numpy base env, with Tonic's options:
   a list of its keys, "observation" is a nested TensorDict of those entries, in that order
   (see `envs.observations`; the default models concatenate them, each normalized by its own
   statistics).
+`ControlSuite(..., from_pixels=True)` sees the task from its camera instead (`envs.pixels`):
+uint8 [3 * frames, size, size] stacks of rendered frames, with DrQ-v2's settings by default
+(Yarats et al. 2021: 84 x 84, 3 frames, action repeat 2; `control_suite.PixelControlSuiteEnv`).
 Other keyword arguments go to the underlying constructor. gymnasium-robotics ids (e.g.
 "PointMaze_UMazeDense-v3") are registered when first asked for, if it is installed.
 """
@@ -24,7 +27,7 @@ import io
 import gymnasium
 
 from tonic_trl import fast
-from tonic_trl.envs.control_suite import ControlSuiteEnv, check_task, split_name
+from tonic_trl.envs.control_suite import ControlSuiteEnv, PixelControlSuiteEnv, check_task, split_name
 from tonic_trl.envs.env import TonicEnv
 from tonic_trl.envs.observations import FlatDictObservation
 from tonic_trl.envs.workers import Workers
@@ -157,11 +160,28 @@ def Bullet(name, terminal_timeouts=False, time_feature=False, max_episode_steps=
                  max_episode_steps, scaled_actions)
 
 
+def _make_pixel_control_suite(domain, task, kwargs):
+    return PixelControlSuiteEnv(domain, task, **kwargs)
+
+
 def ControlSuite(name, terminal_timeouts=False, time_feature=False, max_episode_steps="default",
-                 scaled_actions=True, observation_keys=None, **kwargs):
-    """A DeepMind Control Suite task by 'domain-task', e.g. `ControlSuite("walker-walk")`."""
+                 scaled_actions=True, observation_keys=None, from_pixels=False, size=84, frames=3, action_repeat=2,
+                 **kwargs):
+    """A DeepMind Control Suite task by 'domain-task', e.g. `ControlSuite("walker-walk")`; with
+    `from_pixels`, from its camera (`size`, `frames` and `action_repeat` apply only then)."""
     domain, task = split_name(name)
     check_task(domain, task)
+    if from_pixels:
+        from tonic_trl.envs.pixels import build_images, image_transforms
+        unsupported = [option for option, value in (("time_feature", time_feature), ("observation_keys",
+                       observation_keys), ("scaled_actions=False", not scaled_actions)) if value]
+        if unsupported:
+            raise ValueError(f"ControlSuite(from_pixels=True) does not take {', '.join(unsupported)}")
+        factory = functools.partial(_make_pixel_control_suite, domain, task,
+                                    dict(kwargs, size=size, action_repeat=action_repeat))
+        return build_images(factory, name, image_transforms(size=size, grayscale=False), frames,
+                            max_episode_steps=max_episode_steps, terminal_timeouts=terminal_timeouts,
+                            default_limit=lambda raw: raw.step_limit)
     factory = functools.partial(_make_control_suite, domain, task, kwargs, observation_keys)
     return build(factory, name, lambda raw: raw.step_limit, terminal_timeouts, time_feature,
                  max_episode_steps, scaled_actions)

@@ -7,6 +7,8 @@ termination is a termination: the suite's time limit is lifted, and the episode
 length is counted by `Workers`, so reaching it is a truncation. A physics error
 (MuJoCo instability) ends the episode as a termination and is written to
 `crashes.txt` in the run folder (`$TONIC_TRL_RUN_PATH`), or warned about.
+`PixelControlSuiteEnv` is a task seen from its camera (its observation a uint8 frame), with
+DrQ-v2's settings (Yarats et al. 2021, https://arxiv.org/abs/2107.09645).
 With `visualize_reward` (the suite's option: the colours show the reward), the colours are
 set when a frame is rendered, from the reward of the state shown, not after every step:
 the suite's after-step colouring computes the task's reward a second time per step (what
@@ -139,6 +141,42 @@ class ControlSuiteEnv(gymnasium.Env):
 
     def tonic_set_state(self, state):
         set_control_state(self.environment, state)
+
+
+class PixelControlSuiteEnv(ControlSuiteEnv):
+    """A task from pixels: the observation is the frame of camera `camera_id` rendered at
+    `size` x `size` (uint8 [size, size, 3]), and each action is repeated `action_repeat` times,
+    the rewards summed (the episode limit counts agent steps: the suite's over `action_repeat`).
+    Defaults are DrQ-v2's (Yarats et al. 2021, their `dmc.py`): 84 x 84 frames, action repeat 2,
+    camera 2 for quadruped and 0 otherwise, and no reward colouring (it would show the reward
+    in the observation)."""
+
+    def __init__(self, domain, task, size=84, action_repeat=2, camera_id=None, visualize_reward=False, **kwargs):
+        camera_id = (2 if domain == "quadruped" else 0) if camera_id is None else camera_id
+        super().__init__(domain, task, visualize_reward=visualize_reward, camera_id=camera_id, **kwargs)
+        self.size, self.action_repeat = int(size), int(action_repeat)
+        if self.action_repeat < 1 or self.size < 1:
+            raise ValueError(f"a pixel task needs size >= 1 and action_repeat >= 1, not {size} and {action_repeat}")
+        self.step_limit = -(-self.step_limit // self.action_repeat)
+        self.observation_space = gymnasium.spaces.Box(0, 255, (self.size, self.size, 3), np.uint8)
+
+    def _pixels(self):
+        return self.environment.physics.render(height=self.size, width=self.size, camera_id=self.camera_id)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed, options=options)
+        return self._pixels(), {}
+
+    def step(self, action):
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            _, step_reward, terminated, truncated, info = super().step(action)
+            reward += step_reward
+            if "crash" in info:
+                return np.zeros(self.observation_space.shape, np.uint8), reward, True, False, info
+            if terminated:
+                break
+        return self._pixels(), reward, terminated, truncated, info
 
 
 def control_state(environment):

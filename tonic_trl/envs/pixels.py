@@ -123,12 +123,15 @@ def image_transforms(size=84, grayscale=True, key="observation"):
     return transforms
 
 
-def build_images(factory, name, transforms, frames=4, max_episode_steps=None, terminal_timeouts=False):
+def build_images(factory, name, transforms, frames=4, max_episode_steps=None, terminal_timeouts=False,
+                 default_limit=None):
     """One raw image env from `factory` in an `ImageEnv`, under `transforms` (TorchRL's, applied
     first), then Tonic's stack (`wrap`: `Timeouts`; discrete actions are not rescaled), then the
-    last `frames` frames stacked along the channels (`FrameStack`)."""
+    last `frames` frames stacked along the channels (`FrameStack`). `default_limit(raw)` is the
+    suite's episode length, which `max_episode_steps="default"` takes."""
     raw = factory()
-    base = ImageEnv(Workers([raw]), name=name, batched=False, factory=factory)
+    base = ImageEnv(Workers([raw]), name=name, batched=False, factory=factory,
+                    default_max_episode_steps=None if default_limit is None else default_limit(raw))
     env = wrap(TransformedEnv(base, Compose(*transforms)), terminal_timeouts=terminal_timeouts,
                max_episode_steps=max_episode_steps)
     if frames > 1:

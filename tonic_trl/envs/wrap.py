@@ -3,7 +3,10 @@
 The stack, in this order (TorchRL applies action transforms in reverse order):
 1. adapters, only where the env needs them: `CatTensors` of dict observations into
    "observation" (or with `observation_keys`, `ObservationKeys`: those entries as a nested
-   dict observation), `DoubleToFloat` for float64 observations or actions;
+   dict observation), `DoubleToFloat` for float64 observations or actions; an env with one
+   uint8 image entry (e.g. `DMControlEnv(..., from_pixels=True)`'s "pixels" [H, W, C]) has it
+   as its observation instead, uint8 [C, H, W] (`ToTensorImage` without scaling, as
+   `envs.pixels`), its vector entries left out of it;
 2. `Timeouts(max_episode_steps, terminal=terminal_timeouts)`;
 3. `ActionRescale()` if `scaled_actions` and the actions are continuous (a discrete spec,
    TorchRL's `Categorical`, has nothing to rescale; a one-hot spec is refused);
@@ -18,7 +21,8 @@ import sys
 import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical, Composite, OneHot
-from torchrl.envs import CatTensors, Compose, DoubleToFloat, Transform, TransformedEnv, UnsqueezeTransform
+from torchrl.envs import (CatTensors, Compose, DoubleToFloat, ToTensorImage, Transform, TransformedEnv,
+                          UnsqueezeTransform)
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 from tonic_trl import fast
@@ -151,7 +155,10 @@ def suite_limit(env):
         return limits.pop()
     environment = env_states.dm_control_env(env)
     if environment is not None:
-        return None if environment._step_limit == float("inf") else int(environment._step_limit)
+        if environment._step_limit == float("inf"):
+            return None
+        repeat = int(getattr(env, "wrapper_frame_skip", 1) or 1)  # agent steps, each repeating its action
+        return -(-int(environment._step_limit) // repeat)
     raw = env_states.gym_env(env)
     limits = [wrapper._max_episode_steps for wrapper in env_states.time_limits(raw)] if raw is not None else []
     limits = [limit for limit in limits if limit is not None and 0 <= limit < sys.maxsize]
@@ -221,6 +228,13 @@ def adapters(env, observation_keys=None):
         chosen = layout({key: spec.shape[-1] for key, spec in floats.items()}, observation_keys, type(env).__name__)
         transforms.append(ObservationKeys(list(chosen)))
         doubles = [("observation", key) for key in chosen if floats[key].dtype == torch.float64]
+    elif given is None and _image_keys(env):
+        images = _image_keys(env)
+        if len(images) > 1:
+            raise ValueError(f"the env has several image entries ({', '.join(map(str, images))}): "
+                             "tonic_trl takes one as the observation")
+        transforms.append(ToTensorImage(from_int=False, dtype=torch.uint8, in_keys=images, out_keys=["observation"]))
+        doubles = []
     else:
         if given is None:
             keys = [key for key, spec in observation_spec.items(True, True)
@@ -241,6 +255,13 @@ def adapters(env, observation_keys=None):
     if doubles or action_double:
         transforms.append(DoubleToFloat(in_keys=doubles, in_keys_inv=["action"] if action_double else []))
     return transforms
+
+
+def _image_keys(env):
+    """The root observation entries that are images: uint8 [*batch, H, W, C]."""
+    rank = len(env.batch_size) + 3
+    return [key for key, spec in env.observation_spec.items(True, True)
+            if not isinstance(spec, Composite) and spec.dtype == torch.uint8 and len(spec.shape) == rank]
 
 
 def unwrap(env):
