@@ -15,8 +15,9 @@ from tonic_trl.agents.ddpg import DDPG  # noqa: E402
 from tonic_trl.agents.td3 import TD3  # noqa: E402
 from tonic_trl.agents.d4pg import D4PG  # noqa: E402
 from tonic_trl.agents.td4 import TD4  # noqa: E402
+from tonic_trl.agents.drqv2 import DrQv2  # noqa: E402
 
-__all__ += ["DDPG", "TD3", "D4PG", "TD4"]
+__all__ += ["DDPG", "TD3", "D4PG", "TD4", "DrQv2"]
 
 from tonic_trl.agents.sac import SAC  # noqa: E402
 from tonic_trl.agents.mpo import MPO  # noqa: E402

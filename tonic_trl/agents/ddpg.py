@@ -74,7 +74,7 @@ class DDPG(Agent):
         self.compile_calls(self.loss, "critic_loss", "actor_loss")
         self.normalizer = self.model.observation_normalizer
         self.actor_optimizer = self.actor_optimizer_fn(self._actor_parameters())
-        self.critic_optimizer = self.critic_optimizer_fn(self.loss.qvalue_network.parameters())
+        self.critic_optimizer = self.critic_optimizer_fn(self._critic_parameters())
         self.replay.initialize(seeding.derive(seed, 1), self.device)
         self.test_policy, self.policy = self._policies(action_size, seed)
 
@@ -84,6 +84,9 @@ class DDPG(Agent):
 
     def _actor_parameters(self):
         return list(self.loss.actor_network.parameters())
+
+    def _critic_parameters(self):
+        return list(self.loss.qvalue_network.parameters())
 
     def _policies(self, action_size, seed):
         """(test policy, training policy): the actor, and the exploration around it."""

@@ -48,7 +48,7 @@ from tonic_trl.losses.common import ActorCriticLoss, OffPolicyLoss  # noqa: E402
 from tonic_trl.losses.on_policy import OnPolicyLoss  # noqa: E402
 from tonic_trl.losses.policy_gradient import ClippedRatioLoss, StochasticPolicyGradientLoss  # noqa: E402
 from tonic_trl.losses.trpo import ConjugateGradient, TRPOLoss  # noqa: E402
-from tonic_trl.losses.deterministic import DDPGLoss, TD3Loss  # noqa: E402
+from tonic_trl.losses.deterministic import DDPGLoss, DrQv2Loss, TD3Loss  # noqa: E402
 from tonic_trl.losses.distributional import D4PGLoss, TD4Loss, categorical_projection  # noqa: E402
 from tonic_trl.losses.sac import SACLoss  # noqa: E402
 from tonic_trl.losses.mpo import MPOLoss  # noqa: E402

@@ -1,4 +1,4 @@
-"""DDPG's and TD3's losses (Tonic's DeterministicQLearning, TwinCriticDeterministicQLearning
+"""DDPG's, TD3's and DrQ-v2's losses (Tonic's DeterministicQLearning, TwinCriticDeterministicQLearning
 and DeterministicPolicyGradient updaters) as TorchRL `LossModule`s.
 
 The actor is a TensorDict module writing the action (in [-1, 1], or the bounds of
@@ -17,13 +17,14 @@ TorchRL's DDPGLoss/TD3Loss were not used: they need `delay_actor=True` and
 `loss_function="l2"` to match Tonic, and cost more per update (benchmark/results/speed_offpolicy.md).
 """
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
 from tensordict.utils import NestedKey
 
 from tonic_trl.losses.actions import action_bounds, register_action_bounds
-from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance, reduce_batch
+from tonic_trl.losses.common import OffPolicyLoss, TransitionKeys, distance, no_weight_gradients, reduce_batch
 
 
 class DDPGLoss(OffPolicyLoss):
@@ -104,6 +105,34 @@ class TD3Loss(DDPGLoss):
         next_state = self.next_state(tensordict)
         next_values = self.values(self.critic_outputs(next_state, self.next_action(next_state), target=True))
         return self.reward(tensordict) + self.discount(tensordict) * next_values.min(0).values
+
+
+class DrQv2Loss(TD3Loss):
+    """DrQ-v2's TD3 (Yarats et al. 2021, https://arxiv.org/abs/2107.09645, section 3.2), on
+    encoded observations (the agent encodes them, `agents.DrQv2`). Critic: TD3's, with no target
+    actor: y = r + d min(Q1', Q2')(s', a'), a' = clip(mu(s') + clip(sigma e, -c, c), low, high),
+    loss MSE(Q1, y) + MSE(Q2, y). Actor: -mean_batch min(Q1, Q2)(s, a~), a~ = clip(mu(s) +
+    clip(sigma e, -c, c), low, high) with the gradient of the clip to the bounds passed straight
+    through (their TruncatedNormal), the critics' weights as constants. sigma is
+    `target_action_noise` (the agent sets it from its schedule), c `target_action_noise_clip`
+    (0.3, theirs); `target_coeff` is their critic_target_tau, 0.01."""
+
+    def __init__(self, actor_network, qvalue_network=None, num_qvalue_nets=2, target_coeff=0.01, gamma=0.99,
+                 target_action_noise=1.0, target_action_noise_clip=0.3, *, delay_actor=False, **options):
+        super().__init__(actor_network, qvalue_network, num_qvalue_nets, target_coeff, gamma, target_action_noise,
+                         target_action_noise_clip, delay_actor=delay_actor, **options)
+
+    def actor_loss(self, tensordict):
+        actions = self.action(tensordict)
+        noise = (torch.randn_like(actions) * self.target_action_noise).clamp(
+            -self.target_action_noise_clip, self.target_action_noise_clip)
+        noisy = actions + noise
+        noisy = noisy + (noisy.clamp(self.action_low, self.action_high) - noisy).detach()
+        with contextlib.ExitStack() as constants:
+            for critic in self.qvalue_network:
+                constants.enter_context(no_weight_gradients(critic))
+            values = self.values(self.critic_outputs(tensordict, noisy))
+        return {"loss_actor": -reduce_batch(values.min(0).values, self.reduction)}
 
 
 def _one_of(qvalue_network, value_network):
