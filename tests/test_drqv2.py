@@ -155,7 +155,8 @@ def test_the_losses_against_hand_computations():
     with torch.no_grad():
         next_actions = actor(batch["next", "features"])
         next_actions = (next_actions + (torch.randn_like(next_actions) * sigma).clamp(-0.3, 0.3)).clamp(-1, 1)
-        target = batch["next", "reward"][:, 0] + 0.97 * critics(batch["next", "features"], next_actions)[..., 0].min(0)[0]
+        next_values = critics(batch["next", "features"], next_actions)[..., 0].min(0)[0]
+        target = batch["next", "reward"][:, 0] + 0.97 * next_values
     values = critics(features, batch["action"])[..., 0]
     assert torch.allclose(critic_loss, ((values - target) ** 2).mean(1).sum(), rtol=1e-5)
     torch.manual_seed(6)
@@ -205,7 +206,8 @@ def _rendering():
     return None
 
 
-needs_rendering = pytest.mark.skipif(_rendering() is not None, reason=str(_rendering()))
+_NO_RENDERING = _rendering()
+needs_rendering = pytest.mark.skipif(_NO_RENDERING is not None, reason=str(_NO_RENDERING))
 
 
 @needs_rendering

@@ -215,6 +215,12 @@ def check_atari(run):
     assert in_range(column(log, "test/episode_score/mean"), (0, 864))  # Breakout's scores
 
 
+def check_drqv2(run):
+    log = run.folder / "cartpole-swingup" / "DrQv2" / "0" / "log.csv"
+    assert column(log, "train/steps") == [CAP], log
+    assert in_range(column(log, "test/episode_score/mean"), (0.0, 1000.0))  # 500 steps of 2 rewards in [0, 1]
+
+
 CLAIMS = {
     "main": Claim(check_main),
     "main/plot": Claim(check_plot),
@@ -256,6 +262,7 @@ CLAIMS = {
     """),
     "discrete": Claim(check_discrete),
     "atari": Claim(check_atari),
+    "drqv2": Claim(check_drqv2),
     "torchrl": Claim(after="""
         assert len(replay) == frames == CAP  # every collected frame (all in the uniform warm-up)
         losses = loss(replay.sample())  # the loss of TorchRL's modules, on the block's replay

@@ -184,9 +184,14 @@ def render_frame(env):
 
 
 def default_fps(env):
+    from torchrl.envs import TransformedEnv
+
     environment = control_environment(env)
-    if environment is not None:
-        return 1 / environment.control_timestep()
     raw = raw_env(env)
+    if environment is not None:  # a frame per agent step, which repeats its action (pixel tasks, frame_skip)
+        base = env.base_env if isinstance(env, TransformedEnv) else env
+        repeat = (getattr(raw.unwrapped, "action_repeat", 1) if raw is not None
+                  else getattr(base, "wrapper_frame_skip", 1))
+        return 1 / (environment.control_timestep() * repeat)
     return (raw.metadata.get("render_fps") if raw is not None else None) or 30
 
