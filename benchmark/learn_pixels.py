@@ -3,8 +3,9 @@
 Runs `python -m tonic_trl.train` with `agents.DrQv2` on `envs.ControlSuite(task, from_pixels=True)`
 (84 x 84, 3 frames, action repeat 2), testing like their code (10 episodes every 10,000 frames =
 5,000 agent steps), into <folder>/<task>/DrQv2[-name]/<seed> (`--folder`: benchmark/data by
-default). Steps are agent steps (2 frames each). The agent's settings are the paper's, except what the flags change
-(`--batch-size`, `--seed-steps`, `--replay-size`); `--print` only prints the command.
+default). Steps are agent steps (2 frames each). The agent's settings are the paper's, except
+what the flags change (`--batch-size`, `--seed-steps`, `--replay-size`, `--schedule-steps`);
+`--print` only prints the command.
 
 On a GPU, sized for a few minutes at an estimated 100 agent steps/s (not measured yet; MuJoCo
 must render through the GPU's EGL: software rendering alone costs 0.2 s a frame), the paper's
@@ -13,11 +14,11 @@ settings, 20,000 agent steps = 40,000 frames, to set against their cartpole-swin
     python -m benchmark.learn_pixels --task cartpole-swingup --steps 20000 --device cuda --name gpu-20k
 
 A short CPU run (MuJoCo's software rendering costs about 0.2 s a frame here, and an update of
-256 84 x 84 stacks seconds on one thread, so batches are smaller and start earlier):
+256 stacks of 84 x 84 several seconds on one thread, so batches are smaller and start earlier):
 
-    OMP_NUM_THREADS=1 nice -n 19 python -m benchmark.learn_pixels --task cartpole-balance --steps 3000 \\
-        --device cpu --batch-size 64 --seed-steps 500 --schedule-steps 3000 --replay-size 3000 \\
-        --epoch-steps 1000 --test-episodes 1 --name cpu-3k
+    OMP_NUM_THREADS=1 nice -n 19 python -m benchmark.learn_pixels --task cartpole-balance --steps 2000 \\
+        --device cpu --batch-size 32 --seed-steps 500 --schedule-steps 2000 --replay-size 2000 \\
+        --epoch-steps 500 --test-episodes 1 --name cpu-2k
 """
 
 import argparse

@@ -14,7 +14,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch.nn import functional
 
-from tonic_trl import agents, checkpoint, replays
+from tonic_trl import agents, checkpoint, models, replays
 from tonic_trl.agents.drqv2 import LinearSchedule, ScheduledNormalActionNoise, default_model, random_shift
 from tonic_trl.envs.pixels import build_images, image_transforms
 from tonic_trl.play import main as play_main
@@ -229,7 +229,7 @@ def test_control_suite_from_pixels_gives_drqv2s_stacks_of_rendered_frames():
 
 
 @needs_rendering
-def test_wrap_takes_a_dmcontrolenvs_pixels_as_its_observation():
+def test_wrap_takes_a_dmcontrolenvs_pixels_as_its_observation_alone_or_in_a_dict():
     from torchrl.envs import DMControlEnv
 
     from tonic_trl import envs
@@ -237,6 +237,12 @@ def test_wrap_takes_a_dmcontrolenvs_pixels_as_its_observation():
     assert env.max_episode_steps == 500  # agent steps: the suite's 1000 over frame_skip
     observation = env.reset()["observation"]
     assert observation.dtype == torch.uint8 and observation.shape == (3, 240, 320)
+    both = envs.wrap(DMControlEnv("cartpole", "balance", from_pixels=True), observation_keys=["pixels", "velocity"])
+    observation = both.reset()["observation"]  # a dict observation: pixels and proprioception
+    assert list(observation.keys()) == ["pixels", "velocity"]
+    assert observation["pixels"].dtype == torch.uint8 and observation["pixels"].shape == (3, 240, 320)
+    assert observation["velocity"].dtype == torch.float32 and observation["velocity"].shape == (2,)
+    assert models.observation_size(both.observation_spec) == {"pixels": (3, 240, 320), "velocity": 2}
 
 
 # Through the CLI.

@@ -6,7 +6,8 @@ The stack, in this order (TorchRL applies action transforms in reverse order):
    dict observation), `DoubleToFloat` for float64 observations or actions; an env with one
    uint8 image entry (e.g. `DMControlEnv(..., from_pixels=True)`'s "pixels" [H, W, C]) has it
    as its observation instead, uint8 [C, H, W] (`ToTensorImage` without scaling, as
-   `envs.pixels`), its vector entries left out of it;
+   `envs.pixels`), its vector entries left out of it (with `observation_keys`, images and
+   vectors together make a dict observation, its images uint8 [C, H, W]);
 2. `Timeouts(max_episode_steps, terminal=terminal_timeouts)`;
 3. `ActionRescale()` if `scaled_actions` and the actions are continuous (a discrete spec,
    TorchRL's `Categorical`, has nothing to rescale; a one-hot spec is refused);
@@ -225,9 +226,14 @@ def adapters(env, observation_keys=None):
     elif observation_keys is not None:
         floats = {key: spec for key, spec in observation_spec.items()
                   if not isinstance(spec, Composite) and spec.dtype.is_floating_point}
-        chosen = layout({key: spec.shape[-1] for key, spec in floats.items()}, observation_keys, type(env).__name__)
+        images = [key for key in _image_keys(env) if isinstance(key, str)]  # uint8 [C, H, W] entries of the dict
+        chosen = layout({key: observation_spec[key].shape[-1] for key in [*floats, *images]}, observation_keys,
+                        type(env).__name__)
+        images = [key for key in images if key in chosen]
+        if images:
+            transforms.append(ToTensorImage(from_int=False, dtype=torch.uint8, in_keys=images))
         transforms.append(ObservationKeys(list(chosen)))
-        doubles = [("observation", key) for key in chosen if floats[key].dtype == torch.float64]
+        doubles = [("observation", key) for key in chosen if key in floats and floats[key].dtype == torch.float64]
     elif given is None and _image_keys(env):
         images = _image_keys(env)
         if len(images) > 1:
