@@ -109,6 +109,24 @@ def test_the_default_models_shapes(side, convolved):
     assert outputs.shape == (2, 4, 1)  # twin critics
 
 
+def test_the_default_init_is_orthogonal_with_zero_biases():
+    model = default_model((9, 16, 16), 2, sizes=(32, 32))
+    layers = [module for module in model.modules() if isinstance(module, (torch.nn.Linear, torch.nn.Conv2d))]
+    assert len(layers) == 4 + 4 + 1  # the encoder's convs, the actor's trunk, MLP and head, the critics' trunk
+    for layer in layers:
+        weight = layer.weight.detach().flatten(1)
+        weight = weight if weight.shape[0] <= weight.shape[1] else weight.T
+        gain = 2 if isinstance(layer, torch.nn.Conv2d) else 1  # sqrt(2) for ReLUs, squared
+        assert torch.allclose(weight @ weight.T, gain * torch.eye(weight.shape[0]), atol=1e-4)
+        assert not layer.bias.any()
+    stacked = [module for module in model.critic.modules() if type(module).__name__ == "StackedLinear"]
+    for layer in stacked:  # the twin critics' layers, each member orthogonal on its own
+        for weight in layer.weight.detach().transpose(1, 2):
+            weight = weight if weight.shape[0] <= weight.shape[1] else weight.T
+            assert torch.allclose(weight @ weight.T, torch.eye(weight.shape[0]), atol=1e-4)
+        assert not layer.bias.any() and not torch.equal(layer.weight[0], layer.weight[1])
+
+
 def transitions(agent, count=8, side=16):
     generator = torch.Generator().manual_seed(0)
     images = lambda: torch.randint(0, 256, (count, 9, side, side), dtype=torch.uint8, generator=generator)  # noqa: E731
@@ -142,7 +160,7 @@ def test_the_losses_against_hand_computations():
     agent = agents.DrQv2(model=lambda size, actions: default_model(size, actions, sizes=(32, 32)))
     agent.initialize(env.observation_spec, env.action_spec, seed=0)
     loss, sigma = agent.loss, 0.2
-    loss.target_action_noise = sigma
+    loss.target_action_noise.fill_(sigma)
     size = agent.encoder.size
     features = torch.randn(8, size)
     batch = TensorDict({"features": features, "action": torch.rand(8, 2) * 2 - 1,
@@ -190,7 +208,7 @@ def test_an_update_sets_the_losss_std_from_the_schedule():
     root["action"] = torch.zeros(2)
     step, _ = env.step_and_maybe_reset(root)
     agent.update(step.unsqueeze(0), 300_000)
-    assert agent.loss.target_action_noise == pytest.approx(1.0 - 0.9 * 0.6)
+    assert agent.loss.target_action_noise.item() == pytest.approx(1.0 - 0.9 * 0.6)
 
 
 # DMC from pixels.

@@ -15,7 +15,7 @@ code for what the table leaves out):
   loss alone trains: the actor reads its features detached, and the target critic reads the
   online encoder's (there is no target encoder);
 - actor and critic trunks Linear(50) -> LayerNorm -> tanh, then MLPs of (1024, 1024), twin
-  critics over one critic trunk; PyTorch's default init (theirs is orthogonal);
+  critics over one critic trunk; their code's orthogonal init (`orthogonal_init`);
 - the loss `losses.DrQv2Loss` (TD3 without a target actor, the actor through min(Q1, Q2));
 - 3-step returns, discount 0.99, a replay of 1e6 transitions, batches of 256, Adam 1e-4 for
   all networks, target critic tau 0.01, one batch every 2 agent steps after 2000 (their 4000
@@ -44,8 +44,8 @@ def random_shift(images, pad=4, generator=None):
     shape = images.shape
     flat = images.reshape(-1, *shape[-3:])
     count, _, height, width = flat.shape
-    offsets = torch.randint(0, 2 * pad + 1, (count, 2), generator=generator, device=generator.device
-                            if generator is not None else images.device).to(images.device) - pad
+    device = images.device if generator is None else generator.device
+    offsets = torch.randint(0, 2 * pad + 1, (count, 2), generator=generator, device=device).to(images.device) - pad
     rows = (offsets[:, :1] + torch.arange(height, device=images.device)).clamp(0, height - 1)  # [B, H]
     columns = (offsets[:, 1:] + torch.arange(width, device=images.device)).clamp(0, width - 1)  # [B, W]
     crops = flat[torch.arange(count, device=images.device)[:, None, None], :, rows[:, :, None], columns[:, None, :]]
@@ -89,9 +89,17 @@ def trunk(in_size, feature_size):
     return nn.Sequential(nn.Linear(in_size, feature_size), nn.LayerNorm(feature_size), nn.Tanh())
 
 
-def default_model(observation_size, action_size, feature_size=50, sizes=(1024, 1024)):
+def orthogonal_init(module):
+    """Their code's init: orthogonal weights (gain sqrt(2) for the convs, ahead of ReLUs), zero biases."""
+    if isinstance(module, (nn.Linear, nn.Conv2d)):
+        nn.init.orthogonal_(module.weight, nn.init.calculate_gain("relu") if isinstance(module, nn.Conv2d) else 1.0)
+        nn.init.zeros_(module.bias)
+
+
+def default_model(observation_size, action_size, feature_size=50, sizes=(1024, 1024), orthogonal=True):
     """The pixel actor (encoder -> trunk -> MLP -> tanh head, reading "observation") and twin
-    critics on the encoder's features (reading "features" and "action"); no normalizer."""
+    critics on the encoder's features (reading "features" and "action"); no normalizer. With
+    `orthogonal`, `orthogonal_init`, else PyTorch's default init."""
     if not (isinstance(observation_size, tuple) and len(observation_size) == 3):
         raise ValueError(f"DrQv2 needs image observations (C, H, W), not of size {observation_size}")
     encoder = ImageEncoder(observation_size, drqv2_convs, offset=-0.5)
@@ -101,8 +109,11 @@ def default_model(observation_size, action_size, feature_size=50, sizes=(1024, 1
     critics = [models.Network(models.ObservationActionEncoder(None), models.MLP(feature_size + action_size, sizes,
                                                                                 nn.ReLU), models.ValueHead(sizes[-1]))
                for _ in range(2)]
-    critic = models.EnsembleValue(SharedTrunkEnsemble(trunk(encoder.size, feature_size), critics),
-                                  in_keys=["features", "action"])
+    critic_trunk = trunk(encoder.size, feature_size)
+    if orthogonal:
+        for network in (actor, critic_trunk, *critics):  # (the critics before the Ensemble stacks their weights)
+            network.apply(orthogonal_init)
+    critic = models.EnsembleValue(SharedTrunkEnsemble(critic_trunk, critics), in_keys=["features", "action"])
     return models.ActorCritic(actor, critic, None)
 
 
@@ -140,7 +151,7 @@ class DrQv2(ddpg.DDPG):
         return [*super()._critic_parameters(), *self.encoder.parameters()]  # the critic loss trains the encoder
 
     def update(self, batch, steps):
-        self.loss.target_action_noise = self.std_schedule(steps)
+        self.loss.target_action_noise.fill_(self.std_schedule(steps))
         return super().update(batch, steps)
 
     def _critic_step(self, batch):

@@ -115,12 +115,16 @@ class DrQv2Loss(TD3Loss):
     clip(sigma e, -c, c), low, high) with the gradient of the clip to the bounds passed straight
     through (their TruncatedNormal), the critics' weights as constants. sigma is
     `target_action_noise` (the agent sets it from its schedule), c `target_action_noise_clip`
-    (0.3, theirs); `target_coeff` is their critic_target_tau, 0.01."""
+    (0.3, theirs); `target_coeff` is their critic_target_tau, 0.01. sigma is a 0-d buffer, set in
+    place (`fill_`), so that a compiled loss does not recompile at each new value."""
 
     def __init__(self, actor_network, qvalue_network=None, num_qvalue_nets=2, target_coeff=0.01, gamma=0.99,
                  target_action_noise=1.0, target_action_noise_clip=0.3, *, delay_actor=False, **options):
         super().__init__(actor_network, qvalue_network, num_qvalue_nets, target_coeff, gamma, target_action_noise,
                          target_action_noise_clip, delay_actor=delay_actor, **options)
+        sigma = float(self.target_action_noise)
+        del self.target_action_noise
+        self.register_buffer("target_action_noise", torch.tensor(sigma))
 
     def actor_loss(self, tensordict):
         actions = self.action(tensordict)
