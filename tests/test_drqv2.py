@@ -247,6 +247,28 @@ def test_control_suite_from_pixels_gives_drqv2s_stacks_of_rendered_frames():
 
 
 @needs_rendering
+def test_a_control_suite_pixel_env_continues_exactly_from_its_state():
+    from tonic_trl import envs
+    env, actions = envs.ControlSuite("cartpole-swingup", from_pixels=True), [torch.full((1,), a) for a in (0.7, -0.4)]
+    env.set_seed(3)
+    root = env.reset()
+    root["action"] = torch.full((1,), 0.2)
+    _, root = env.step_and_maybe_reset(root)
+    state = env.get_state()
+    runs = []
+    for restored in (env, envs.ControlSuite("cartpole-swingup", from_pixels=True)):
+        restored.set_state(state)
+        root, steps = restored.reset(), []
+        for action in actions:
+            root["action"] = action
+            step, root = restored.step_and_maybe_reset(root)
+            steps.append(step.exclude("action"))
+        runs.append(torch.stack(steps))
+    assert (runs[0] == runs[1]).all() and runs[0]["next", "observation"].shape == (2, 9, 84, 84)
+    assert not torch.equal(runs[0]["observation"][0], runs[0]["next", "observation"][1])  # the frames do move
+
+
+@needs_rendering
 def test_wrap_takes_a_dmcontrolenvs_pixels_as_its_observation_alone_or_in_a_dict():
     from torchrl.envs import DMControlEnv
 

@@ -97,7 +97,10 @@ class TonicTransformedEnv(TransformedEnv):
         can't give back its observations, also the next observations (see the class docstring).
         Raises `envs.state.StateError` (one line) where the base env has no state."""
         base = self.base_env
-        state = {"kind": env_states.kind(base), "transforms": dict(self.transform.state_dict())}
+        # (copies: a transform's buffers, e.g. FrameStack's stacks, change in place as the env steps on)
+        transforms = {key: value.clone() if isinstance(value, torch.Tensor) else value
+                      for key, value in self.transform.state_dict().items()}
+        state = {"kind": env_states.kind(base), "transforms": transforms}
         if self._records_roots():
             state["base"] = env_states.simulator_state(base)
             root = self._root
