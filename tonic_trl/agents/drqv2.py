@@ -5,8 +5,8 @@ difference from `agents.DDPG`.
     python -m tonic_trl.train --agent 'tonic_trl.agents.DrQv2()' \\
         --environment 'tonic_trl.envs.ControlSuite("cartpole-swingup", from_pixels=True)'
 
-What it adds to DDPG, each default as in the paper (section 3.2 and appendix, table 1; their
-code for what the table leaves out):
+What it adds to DDPG, each default as in the paper (section 3 and its appendix's hyperparameter
+table; their code, github.com/facebookresearch/drqv2, for what the paper leaves out):
 - the observations: `envs.ControlSuite(..., from_pixels=True)`'s 3 stacked 84 x 84 RGB frames,
   action repeat 2, stored once per frame (`replays.FrameBuffer(frames=3)`);
 - the random shift (`random_shift`, pad 4) of each sampled batch's observations and next
@@ -19,7 +19,7 @@ code for what the table leaves out):
 - the loss `losses.DrQv2Loss` (TD3 without a target actor, the actor through min(Q1, Q2));
 - 3-step returns, discount 0.99, a replay of 1e6 transitions, batches of 256, Adam 1e-4 for
   all networks, target critic tau 0.01, one batch every 2 agent steps after 2000 (their 4000
-  seed frames), uniform actions for the first 2000 agent steps;
+  seed frames), uniform actions up to agent step 2000 (their num_expl_steps);
 - the exploration std sigma, linear from 1.0 to 0.1 over 500k agent steps (their easy and
   medium tasks; `LinearSchedule`, counted in agent steps as their code's `global_step`, so
   1M frames at action repeat 2), the same sigma for the exploration noise and, clipped to

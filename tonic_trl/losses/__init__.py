@@ -8,7 +8,7 @@ concept, TorchRL's constructor keywords (`action_spec`/`bounds`, `loss_function`
 `priority_key`, `num_qvalue_nets`, `alpha_init`/`fixed_alpha`/`min_alpha`/`max_alpha`,
 `double_dqn`, `action_space`, `use_prioritized_weights`) and `make_value_estimator(TD0,
 gamma=...)`. What differs from TorchRL's DDPGLoss, TD3Loss, SACLoss, DQNLoss, A2CLoss and
-ClipPPOLoss, on purpose (TRPO, MPO, D4PG, TD4 and DecQN have no TorchRL counterpart):
+ClipPPOLoss, on purpose (TRPO, MPO, D4PG, TD4, DecQN and DrQ-v2 have no TorchRL counterpart):
 
 | What | tonic_trl | TorchRL | Why |
 | --- | --- | --- | --- |

@@ -108,7 +108,7 @@ class TD3Loss(DDPGLoss):
 
 
 class DrQv2Loss(TD3Loss):
-    """DrQ-v2's TD3 (Yarats et al. 2021, https://arxiv.org/abs/2107.09645, section 3.2), on
+    """DrQ-v2's TD3 (Yarats et al. 2021, https://arxiv.org/abs/2107.09645, section 3), on
     encoded observations (the agent encodes them, `agents.DrQv2`). Critic: TD3's, with no target
     actor: y = r + d min(Q1', Q2')(s', a'), a' = clip(mu(s') + clip(sigma e, -c, c), low, high),
     loss MSE(Q1, y) + MSE(Q2, y). Actor: -mean_batch min(Q1, Q2)(s, a~), a~ = clip(mu(s) +
