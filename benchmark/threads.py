@@ -145,6 +145,7 @@ def main(argv=None):
     parser.add_argument("--out", help="write the results' Markdown section here")
     parser.add_argument("--rounds", type=int, default=1,
                         help="repeat every K's batches this many times, interleaved; ratios per round and their median")
+    parser.add_argument("--settle", type=float, default=15, help="seconds of rest before each batch")
     parser.add_argument("--no-warmup", action="store_true", help="skip each system's untimed first run")
     parser.add_argument("--sb3-run", nargs=2, type=int, metavar=("STEPS", "SEED"), help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -162,6 +163,7 @@ def main(argv=None):
         for copies in args.copies:
             timeout = args.timeout
             for system in systems:
+                time.sleep(args.settle)  # the previous batch's exit (freed memory, page cache) out of this one
                 load = os.getloadavg()[0]
                 folder = os.path.join(args.root, f"{system}-{copies}")
                 results, wall = batch(system, copies, args.steps, folder, args.tonic, timeout)

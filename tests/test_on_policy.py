@@ -306,10 +306,9 @@ def test_normalizer_statistics_frozen_between_updates_and_saved_with_counts(tmp_
 
 
 @pytest.mark.parametrize("shape", [(5, 3), "expanded"])
-def test_normal_log_prob_and_entropy_are_torchs(shape, monkeypatch):
+def test_normal_log_prob_and_entropy_are_torchs(shape):
     """models.Normal's log_prob and entropy give torch's Normal's values and gradients bit for
-    bit, whichever is called first; an entropy without gradient after log_prob (the losses'
-    metric) takes no second log(scale)."""
+    bit, whichever is called first; its deterministic sample is the mean."""
     generator = torch.Generator().manual_seed(0)
     loc_values, actions = torch.randn(5, 3, generator=generator), torch.randn(5, 3, generator=generator)
     scale_values = torch.rand(5, 3, generator=generator) + 0.1
@@ -330,45 +329,37 @@ def test_normal_log_prob_and_entropy_are_torchs(shape, monkeypatch):
         total.backward()
         return [outputs[name] for name in order] + [loc.grad, raw.grad]
 
-    logs, method, function = [], torch.Tensor.log, torch.log  # counts the logs taken
-    monkeypatch.setattr(torch.Tensor, "log", lambda self: logs.append(self.shape) or method(self))
-    monkeypatch.setattr(torch, "log", lambda tensor: logs.append(tensor.shape) or function(tensor))
     for order in (("log_prob", "entropy"), ("entropy", "log_prob"), ("log_prob", "metric")):
-        logs.clear()
-        ours = results(tonic_trl.models.Normal, order)
-        assert len(logs) == (1 if "metric" in order else 2)
-        for mine, theirs in zip(ours, results(torchs, order)):
+        for mine, theirs in zip(results(tonic_trl.models.Normal, order), results(torchs, order)):
             assert torch.equal(mine, theirs)
+    assert torch.equal(tonic_trl.models.Normal(loc_values, scale_values).deterministic_sample, loc_values)
 
 
-def test_detached_scale_head_keeps_its_scale_only_while_log_scale_is_unchanged():
-    """Without gradient the head's scale is kept; any change of log_scale's values (an
-    optimizer step, an edit through .data, load_state_dict) is seen at the next call; with
-    gradient the scale is recomputed with its graph."""
-    head = tonic_trl.models.DetachedScaleGaussianPolicyHead(4, 3)
-    features = torch.randn(5, 4)
+def test_a_rollouts_call_computes_the_heads_scale_once_and_the_next_call_sees_new_weights():
+    """The fast layer's acting call of PPO's policy computes the state-independent scale once
+    per rollout: it equals the module's call, and the call built after an optimizer step (or a
+    load_state_dict) sees the new log_scale; the readable head computes it at every call."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from tonic_trl.fast import calls as fast_calls
+    agent = initialized(tonic_trl.agents.PPO())
+    policy, head = agent.test_policy, agent.model.actor.network.head
+    observations = TensorDict({"observation": torch.randn(5, 3)}, batch_size=[5])
 
-    def expected():
-        return (torch.nn.functional.softplus(head.log_scale.detach()) + 1e-8).clamp(1e-4, 1.0).expand(5, 3)
+    def acted(call):
+        with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+            policy.reseed(0)
+            return call(observations.clone()).get("action")
 
-    with torch.no_grad():
-        first = head(features)[1]
-        assert torch.equal(first, expected()) and head(features)[1].data_ptr() == first.data_ptr()  # kept
-    optimizer = torch.optim.Adam(head.parameters(), lr=0.1, fused=True)
-    head(features)[1].sum().backward()  # with gradient: a graph to log_scale
-    assert head.log_scale.grad is not None
-    optimizer.step()
-    changes = [lambda: None, lambda: head.log_scale.data.fill_(-3.0),
-               lambda: head.load_state_dict({**head.state_dict(), "log_scale": torch.tensor([0.5, 2.0, -1.0])})]
-    seen = [first[0]]
-    for change in changes:
+    for change in (lambda: None, lambda: head.log_scale.data.fill_(-3.0),
+                   lambda: head.load_state_dict({**head.state_dict(), "log_scale": torch.tensor([0.5, -1.0])})):
         change()
-        with torch.inference_mode():
-            scale = head(features)[1]
-        assert torch.equal(scale, expected()) and not any(torch.equal(scale[0], old) for old in seen)
-        seen.append(scale[0].clone())
-    loaded = torch.nn.functional.softplus(torch.tensor([0.5, 2.0, -1.0])) + 1e-8
-    assert torch.equal(scale[0], loaded.clamp(1e-4, 1.0)) and scale[0, 1] == 1.0
+        call = fast_calls.acting_call(policy)
+        assert call is not policy
+        assert torch.equal(acted(call), acted(policy))
+    head.log_scale.data.fill_(0.25)  # within a rollout the call keeps the scale it was built with
+    assert not torch.equal(acted(call), acted(policy))
+    scale = head(torch.randn(2, 64))[1]
+    assert torch.equal(scale, (torch.nn.functional.softplus(torch.tensor(0.25)) + 1e-8).clamp(1e-4, 1.0).expand(2, 2))
 
 
 @pytest.mark.parametrize("agent", ["A2C", "PPO-80", "TRPO"])

@@ -28,14 +28,6 @@ from tonic_trl.train import main
 from helpers import HostReads, assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 from test_on_policy import PENDULUM, collected_batch, initialized, trpo_problem
 
-@pytest.fixture(autouse=True)
-def cuda_policy_heads(monkeypatch):
-    """On CUDA the Gaussian head recomputes its scale each call: its kept copy, compared with
-    `torch.equal`, is for the CPU only (where that comparison waits for nothing)."""
-    from tonic_trl.models.heads import DetachedScaleGaussianPolicyHead
-    monkeypatch.setattr(DetachedScaleGaussianPolicyHead, "_keeps_scale", staticmethod(lambda log_scale: False))
-
-
 def small_buffer(return_steps=1, sampler=None):
     return replays.Buffer(size=5000, return_steps=return_steps, batch_iterations=3, batch_size=16,
                           steps_before_batches=100, steps_between_batches=50, sampler=sampler)

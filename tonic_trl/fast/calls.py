@@ -13,7 +13,10 @@ written again:
   attribute (a module of another library keeps its `__call__`: its forward might keep state);
 - `nn.Sequential` chains its children's flattened functions (its forward is the chain);
 - torch's `nn.Linear`, `nn.Tanh` and `nn.ReLU` are the one functional call their forward makes;
-- any other module without children runs its own bound `forward` (its state read live).
+- any other module without children runs its own bound `forward` (its state read live);
+- in a rollout's call (`acting_call`), a method that depends on the weights alone (the
+  state-independent scale of A2C's, PPO's and TRPO's head) is computed once, as the call is
+  built: no optimizer steps during a rollout.
 
 Skipping `__call__` is exact only while a module has no hooks and is not compiled, traced
 or given an instance-level forward: such a module (and what it holds) is called as a
@@ -52,15 +55,16 @@ def callable_directly(module):
                 or "forward" in vars(module) or global_hooks() or torch._C._get_tracing_state())
 
 
-def flattened(module):
-    """A function equal to calling `module` (see the module docstring)."""
+def flattened(module, acting=False):
+    """A function equal to calling `module` (see the module docstring); with `acting`, for
+    the calls of one rollout (see `acting_call`)."""
     if not callable_directly(module):
         return module
     kind = type(module)
     if kind in _LEAVES:
         return _LEAVES[kind](module)
     if kind is nn.Sequential:
-        return _chain([flattened(layer) for layer in module]) if len(module) else module
+        return _chain([flattened(layer, acting) for layer in module]) if len(module) else module
     held = {name: value for name, value in vars(module).items()
             if isinstance(value, nn.Module) and name != "_modules"}
     if not module._modules and not held:
@@ -71,9 +75,23 @@ def flattened(module):
     copy.__dict__.update(vars(module))
     copy.__dict__.update((name, value) for name, value in (*module._parameters.items(), *module._buffers.items())
                          if value is not None)
-    copy.__dict__.update((name, flattened(child)) for name, child in (*module._modules.items(), *held.items())
+    copy.__dict__.update((name, flattened(child, acting)) for name, child in (*module._modules.items(), *held.items())
                          if child is not None)
+    if acting:
+        copy.__dict__.update(_rollout_constants(module))
     return kind.forward.__get__(copy)
+
+
+def _rollout_constants(module):
+    """{method name: a function returning its value}, for the methods of `module` that depend
+    on its weights alone: computed once, as a rollout's call is built, since no optimizer
+    steps during a rollout (the state-independent scale of A2C's, PPO's and TRPO's head)."""
+    from tonic_trl.models.heads import DetachedScaleGaussianPolicyHead
+    if type(module) is not DetachedScaleGaussianPolicyHead:
+        return {}
+    with torch.no_grad():
+        scale = module.scale()
+    return {"scale": lambda: scale}
 
 
 def _chain(steps):
@@ -101,9 +119,9 @@ def acting_call(module):
         return module
     forward = type(module).forward
     if forward is DeterministicActor.forward:
-        return functools.partial(module._act, network=flattened(module.module))
+        return functools.partial(module._act, network=flattened(module.module, acting=True))
     if forward is Sampler.forward:
-        return functools.partial(module._act, network=flattened(module.module))
+        return functools.partial(module._act, network=flattened(module.module, acting=True))
     if forward is NoActionNoise.forward or forward in WRAPPERS:
         inner = acting_call(module.policy)
         return module if inner is module.policy else functools.partial(module._act, policy=inner)

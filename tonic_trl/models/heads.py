@@ -70,13 +70,7 @@ class GaussianPolicyHead(nn.Module):
 
 class DetachedScaleGaussianPolicyHead(nn.Module):
     """loc = tanh(Linear); a state-independent scale softplus(log_scale) + 1e-8 in [1e-4, 1],
-    starting at softplus(0) = 0.69 (A2C, PPO, TRPO).
-
-    Without gradient on the CPU (acting), the scale is kept with a copy of the log_scale it
-    came from and recomputed only when log_scale's values differ: one comparison per step
-    instead of three ops. Keyed on the values, it cannot go stale, however log_scale is
-    changed. With gradient it is always recomputed (the loss needs its graph); on other
-    devices too (the comparison would read the device each step)."""
+    starting at softplus(0) = 0.69 (A2C, PPO, TRPO)."""
 
     def __init__(self, in_size, action_size, log_scale_init=0.0, min_scale=1e-4, max_scale=1.0):
         super().__init__()
@@ -93,21 +87,7 @@ class DetachedScaleGaussianPolicyHead(nn.Module):
 
     def scale(self):
         """The scale [action_size]."""
-        log_scale = self.log_scale
-        if not self._keeps_scale(log_scale):
-            return self._scale(log_scale)
-        kept = self.__dict__.get("_kept")  # (log_scale's values, their scale)
-        if kept is None or kept[0].dtype != log_scale.dtype or not torch.equal(kept[0], log_scale):
-            kept = self.__dict__["_kept"] = (log_scale.clone(), self._scale(log_scale))
-        return kept[1]
-
-    @staticmethod
-    def _keeps_scale(log_scale):
-        """Whether the scale is kept (see the class): without gradient, on the CPU only."""
-        return not torch.is_grad_enabled() and log_scale.is_cpu
-
-    def _scale(self, log_scale):
-        return (functional.softplus(log_scale) + 1e-8).clamp(self.min_scale, self.max_scale)
+        return (functional.softplus(self.log_scale) + 1e-8).clamp(self.min_scale, self.max_scale)
 
 
 class CategoricalPolicyHead(nn.Module):

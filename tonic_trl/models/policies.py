@@ -83,22 +83,11 @@ class TanhNormal(distributions.Distribution):
 
 
 class Normal(distributions.Normal):
-    """A diagonal Gaussian over the action's dims (log-probs per dim, as torch's Normal);
-    its deterministic sample is the mean. `log_prob` and `entropy` are torch's; an entropy
-    taken without gradient (the on-policy losses' metric) reuses log_prob's log(scale)
-    instead of taking the log of the [batch, dims] scale again."""
+    """torch's diagonal Gaussian over the action's dims (log-probs per dim), without argument
+    validation; its deterministic sample is the mean."""
 
     def __init__(self, loc, scale):
         super().__init__(loc, scale, validate_args=False)
-
-    def log_prob(self, value):  # torch's Normal.log_prob, term for term
-        var = self.scale ** 2
-        log_scale = self.__dict__["_log_scale"] = self.scale.log()
-        return -((value - self.loc) ** 2) / (2 * var) - log_scale - math.log(math.sqrt(2 * math.pi))
-
-    def entropy(self):  # torch's Normal.entropy (with gradient, its own log: the same graph as torch's)
-        log_scale = None if torch.is_grad_enabled() else self.__dict__.get("_log_scale")
-        return 0.5 + 0.5 * math.log(2 * math.pi) + (torch.log(self.scale) if log_scale is None else log_scale)
 
     @property
     def deterministic_sample(self):
