@@ -319,3 +319,19 @@ def test_a_cli_run_checkpoints_resumes_exactly_and_plays_a_video():
         assert_same(final[0][key], final[1][key], key)
     assert play_main(["--path", part, "--video", "dot.mp4"]) == 0
     assert os.path.getsize("dot.mp4") > 1000
+
+
+@pytest.mark.parametrize("agent, error", [
+    ("tonic_trl.agents.DrQv2()", "DrQv2 needs image observations (C, H, W), not of size 3"),
+    ("tonic_trl.agents.atari.PPO()", "the Atari presets need image observations (C, H, W), not of size 3"),
+    ("tonic_trl.agents.TD3()", None)])
+def test_a_pixel_agent_on_vectors_and_a_vector_agent_on_pixels_give_one_error_line(in_tmp_path, capsys, agent, error):
+    """The observation spec an agent's model cannot read is refused in one line naming it."""
+    environment = "tonic_trl.envs.Gym('Pendulum-v1')" if error else "dot_env()"
+    if error is None:
+        error = ("image observations (9, 16, 16) need a conv encoder (models.encoders), "
+                 "e.g. the Atari presets of tonic_trl.agents.atari")
+    code = main(["--header", HEADER, "--agent", agent, "--environment", environment,
+                 "--trainer", "tonic_trl.Trainer(steps=100)"])
+    assert code == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"Error: --agent {agent!r}: {error}"]

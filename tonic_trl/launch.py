@@ -6,7 +6,7 @@ import contextlib
 import os
 import sys
 
-from tonic_trl import checkpoint, devices, seeding
+from tonic_trl import checkpoint, devices, models, seeding
 from tonic_trl.agents import ActionSpecError, Agent
 from tonic_trl.cli import UserError, describe, evaluate, execute, make_environment, namespace
 from tonic_trl.envs import distribute
@@ -109,7 +109,7 @@ def _seed_and_initialize(settings, environment, test_environment, agent):
     try:
         agent.initialize(environment.observation_spec, environment.action_spec,
                          seed=seeding.agent_seed(settings.seed))
-    except ActionSpecError as error:
+    except (ActionSpecError, models.ObservationSpecError) as error:
         raise UserError(f"--agent {settings.agent!r}: {error}") from None
 
 

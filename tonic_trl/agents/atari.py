@@ -26,12 +26,14 @@ from torchrl.modules import ValueOperator
 
 from tonic_trl import explorations, models, optimizers, replays
 from tonic_trl.agents import dqn, ppo
+from tonic_trl.agents.agent import ActionSpecError
 from tonic_trl.models.encoders import ImageEncoder, nature_convs
 
 
 def _images(observation_size):
     if not (isinstance(observation_size, tuple) and len(observation_size) == 3):
-        raise ValueError(f"the Atari presets need image observations (C, H, W), not of size {observation_size}")
+        raise models.ObservationSpecError(f"the Atari presets need image observations (C, H, W), "
+                                          f"not of size {observation_size}")
     return observation_size
 
 
@@ -52,7 +54,7 @@ def actor_critic(observation_size, action_count, discrete=True, shared_encoder=F
     """A categorical actor and a critic on Nature networks; with `shared_encoder`, one conv body
     and torso under both heads (CleanRL's ppo_atari.py)."""
     if not discrete:
-        raise ValueError("the Atari actor-critic needs discrete actions (a Categorical action spec)")
+        raise ActionSpecError("the Atari actor-critic needs discrete actions (a Categorical action spec)")
     if shared_encoder:
         body = nature_network(observation_size, lambda size: nn.Identity())
         actor_network = nn.Sequential(body, models.CategoricalPolicyHead(512, action_count))

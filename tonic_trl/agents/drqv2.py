@@ -101,7 +101,7 @@ def default_model(observation_size, action_size, feature_size=50, sizes=(1024, 1
     critics on the encoder's features (reading "features" and "action"); no normalizer. With
     `orthogonal`, `orthogonal_init`, else PyTorch's default init."""
     if not (isinstance(observation_size, tuple) and len(observation_size) == 3):
-        raise ValueError(f"DrQv2 needs image observations (C, H, W), not of size {observation_size}")
+        raise models.ObservationSpecError(f"DrQv2 needs image observations (C, H, W), not of size {observation_size}")
     encoder = ImageEncoder(observation_size, drqv2_convs, offset=-0.5)
     torso = nn.Sequential(trunk(encoder.size, feature_size), models.MLP(feature_size, sizes, nn.ReLU))
     actor = models.DeterministicActor(models.Network(encoder, torso, models.DeterministicPolicyHead(sizes[-1],

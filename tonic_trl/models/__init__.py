@@ -7,10 +7,10 @@ instead of a frozen copy. The `ActorCritic` container registers it once.
 
 from tonic_trl.models.heads import (CategoricalPolicyHead, DeterministicPolicyHead, DetachedScaleGaussianPolicyHead,
                                     DistributionalValueHead, GaussianPolicyHead, QValueHead, ValueHead)
-from tonic_trl.models.networks import (MLP, Network, ObservationActionEncoder, ObservationEncoder, flat_size,
-                                       observation_keys, observation_size)
+from tonic_trl.models.networks import (MLP, Network, ObservationActionEncoder, ObservationEncoder,
+                                       ObservationSpecError, flat_size, observation_keys, observation_size)
 
-__all__ = ["MLP", "Network", "ObservationEncoder", "ObservationActionEncoder", "ValueHead",
+__all__ = ["MLP", "Network", "ObservationEncoder", "ObservationActionEncoder", "ObservationSpecError", "ValueHead",
            "DistributionalValueHead", "DeterministicPolicyHead", "GaussianPolicyHead",
            "DetachedScaleGaussianPolicyHead", "CategoricalPolicyHead", "QValueHead"]
 

@@ -31,12 +31,16 @@ def observation_keys(observation_size):
     return tuple(observation_size) if isinstance(observation_size, dict) else None
 
 
+class ObservationSpecError(ValueError):
+    """A model given observations it cannot read (one line, printed by `train`)."""
+
+
 def flat_size(observation_size):
     """The number of values an encoder gives for an observation of `observation_size`; an image
     has none (a vector model refuses it: images need a conv encoder)."""
     sizes = observation_size.values() if isinstance(observation_size, dict) else [observation_size]
     if any(isinstance(size, tuple) for size in sizes):
-        raise ValueError(f"image observations {observation_size} need a conv encoder (models.encoders), "
+        raise ObservationSpecError(f"image observations {observation_size} need a conv encoder (models.encoders), "
                          "e.g. the Atari presets of tonic_trl.agents.atari")
     return sum(observation_size.values()) if isinstance(observation_size, dict) else observation_size
 
