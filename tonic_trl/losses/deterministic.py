@@ -17,7 +17,6 @@ TorchRL's DDPGLoss/TD3Loss were not used: they need `delay_actor=True` and
 `loss_function="l2"` to match Tonic, and cost more per update (benchmark/results/speed_offpolicy.md).
 """
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -94,11 +93,14 @@ class TD3Loss(DDPGLoss):
                                                "noise_clip")
         register_action_bounds(self, action_bounds(action_spec, bounds, actor_network, self.tensor_keys.action))
 
+    def clipped_noise(self, actions):
+        """clip(sigma e, -c, c), e ~ N(0, 1) of `actions`' shape (sigma, c: target_action_noise, _clip)."""
+        return (torch.randn_like(actions) * self.target_action_noise).clamp(
+            -self.target_action_noise_clip, self.target_action_noise_clip)
+
     def next_action(self, next_state):
         actions = super().next_action(next_state)
-        noise = (torch.randn_like(actions) * self.target_action_noise).clamp(
-            -self.target_action_noise_clip, self.target_action_noise_clip)
-        return (actions + noise).clamp(self.action_low, self.action_high)
+        return (actions + self.clipped_noise(actions)).clamp(self.action_low, self.action_high)
 
     def target_values(self, tensordict):
         """y = r + d min(Q1', Q2')(s', a'), [*batch]."""
@@ -127,14 +129,10 @@ class DrQv2Loss(TD3Loss):
         self.register_buffer("target_action_noise", torch.tensor(sigma))
 
     def actor_loss(self, tensordict):
-        actions = self.action(tensordict)
-        noise = (torch.randn_like(actions) * self.target_action_noise).clamp(
-            -self.target_action_noise_clip, self.target_action_noise_clip)
-        noisy = actions + noise
+        noisy = self.action(tensordict)
+        noisy = noisy + self.clipped_noise(noisy)
         noisy = noisy + (noisy.clamp(self.action_low, self.action_high) - noisy).detach()
-        with contextlib.ExitStack() as constants:
-            for critic in self.qvalue_network:
-                constants.enter_context(no_weight_gradients(critic))
+        with no_weight_gradients(self.qvalue_network):
             values = self.values(self.critic_outputs(tensordict, noisy))
         return {"loss_actor": -reduce_batch(values.min(0).values, self.reduction)}
 
