@@ -221,6 +221,7 @@ def adapters(env, observation_keys=None):
     transforms = []
     observation_spec = env.observation_spec
     given = observation_spec.get("observation", None)
+    images = _image_keys(env)
     if isinstance(given, Composite):  # already a dict observation (a TonicEnv with observation_keys)
         if observation_keys is not None and list(observation_keys) != list(given.keys()):
             raise ValueError(f"observation_keys {list(observation_keys)}: the env's dict observation "
@@ -229,7 +230,7 @@ def adapters(env, observation_keys=None):
     elif observation_keys is not None:
         floats = {key: spec for key, spec in observation_spec.items()
                   if not isinstance(spec, Composite) and spec.dtype.is_floating_point}
-        images = [key for key in _image_keys(env) if isinstance(key, str)]  # uint8 [C, H, W] entries of the dict
+        images = [key for key in images if isinstance(key, str)]  # uint8 [C, H, W] entries of the dict
         chosen = layout({key: observation_spec[key].shape[-1] for key in [*floats, *images]}, observation_keys,
                         type(env).__name__)
         images = [key for key in images if key in chosen]
@@ -237,8 +238,7 @@ def adapters(env, observation_keys=None):
             transforms.append(ToTensorImage(from_int=False, dtype=torch.uint8, in_keys=images))
         transforms.append(ObservationKeys(list(chosen)))
         doubles = [("observation", key) for key in chosen if key in floats and floats[key].dtype == torch.float64]
-    elif given is None and _image_keys(env):
-        images = _image_keys(env)
+    elif given is None and images:
         if len(images) > 1:
             raise ValueError(f"the env has several image entries ({', '.join(map(str, images))}): "
                              "tonic_trl takes one as the observation")
