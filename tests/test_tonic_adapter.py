@@ -17,7 +17,6 @@ from torchrl.data import Bounded, Composite, Unbounded
 
 import tonic_trl  # before any test installs Tonic's stand-in gym, which torchrl's import would trip on
 from benchmark.peers import raw_actor, tonic_v03
-from tonic_trl import normalizers
 from tonic_trl.agents import a2c
 from tonic_trl.models import policies
 

@@ -22,8 +22,7 @@ import sys
 import torch
 from tensordict import TensorDict
 from torchrl.data import Categorical, Composite, OneHot
-from torchrl.envs import (CatTensors, Compose, DoubleToFloat, ToTensorImage, Transform, TransformedEnv,
-                          UnsqueezeTransform)
+from torchrl.envs import CatTensors, Compose, DoubleToFloat, ToTensorImage, TransformedEnv, UnsqueezeTransform
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 from tonic_trl import fast
