@@ -127,12 +127,12 @@ def command_line(spec, resume):
     return f"cd {shlex.quote(spec['root'])} && {shlex.join([sys.executable, *train_arguments(spec, resume)])}"
 
 
-def local_threads(threads, requested, parallel):
-    """What the summary line says of a local run's torch threads."""
+def local_threads(requested):
+    """What the summary line says of a local run's torch threads (`requested`: --threads)."""
     if requested is not None:
-        return f"{threads} thread(s) (--threads)"
+        return f"{requested} thread(s) (--threads)"
     from tonic_trl.threads import DEFAULT_THREADS
-    return f"{threads or DEFAULT_THREADS} thread(s) (tonic_trl/threads.py's rule)"
+    return f"{DEFAULT_THREADS} thread(s) (tonic_trl/threads.py's rule)"
 
 
 def main(argv=None):
@@ -170,7 +170,7 @@ def main(argv=None):
         return BAD_INPUT
     counts = {action: sum(state[0] == action for state in states) for action in ("done", "resume", "restart", "new")}
     where = (f"Ray at {args.address or 'auto'}, {cpus} CPU(s) and {threads} thread(s) per run" if ray
-             else f"{min(workers, max(len(todo), 1))} worker(s) of {local_threads(threads, args.threads, args.parallel)}")
+             else f"{min(workers, max(len(todo), 1))} worker(s) of {local_threads(args.threads)}")
     print(f"Sweep of {len(agents)} agent(s) x {len(envs)} env(s) x {len(seeds)} seed(s) = {len(specs)} runs "
           f"in {specs[0]['root']}: {counts['done']} complete, {counts['resume']} to resume, "
           f"{counts['restart']} to restart, {counts['new']} new; {where}", file=sys.stderr, flush=True)
