@@ -118,9 +118,7 @@ def acting_call(module):
     if not callable_directly(module):
         return module
     forward = type(module).forward
-    if forward is DeterministicActor.forward:
-        return functools.partial(module._act, network=flattened(module.module, acting=True))
-    if forward is Sampler.forward:
+    if forward in (DeterministicActor.forward, Sampler.forward):  # both `self._act(tensordict, self.module)`
         return functools.partial(module._act, network=flattened(module.module, acting=True))
     if forward is NoActionNoise.forward or forward in WRAPPERS:
         inner = acting_call(module.policy)
