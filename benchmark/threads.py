@@ -14,8 +14,9 @@ checkpoint at the end, as in the README's trainer). Systems, each at its own thr
 Each system first runs once, untimed, for a few steps, so that no batch pays for a cold
 disk cache or Python's first bytecode compilation. In each of `--rounds` rounds, for each K in
 `--copies`, the systems take turns, the default first; the K copies (seeds 0..K-1) start together
-in fresh processes and the next batch starts when all have ended. To bound the time on a busy machine, another system's batch is stopped at `--cap` times the
-default's batch wall time at that K (or at `--timeout`): its throughput is then reported as
+in fresh processes, after a rest of `--settle` seconds, and the next batch starts when all have
+ended. To bound the time on a busy machine, another system's batch is stopped at `--cap` times
+the default's batch wall time at that K (or at `--timeout`): its throughput is then reported as
 an upper bound, "< x", and the default's ratio to it as a lower bound, "> r". Each process's environment
 is the script's without OMP_NUM_THREADS, MKL_NUM_THREADS, OMP_WAIT_POLICY and GOMP_SPINCOUNT,
 so every system runs at its own defaults. Measured per batch: total env steps per second
