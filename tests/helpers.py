@@ -32,6 +32,17 @@ def without_time(rows):
     return [{key: value for key, value in row.items() if key not in TIME_COLUMNS} for row in rows]
 
 
+def assert_same_checkpoints(full, part):
+    """Two run folders saved the same checkpoint steps, and their last checkpoints hold the same
+    agent, envs and generators (an interrupted and resumed run against an uninterrupted one)."""
+    from tonic_trl import checkpoint
+    names = [sorted(os.listdir(os.path.join(path, "checkpoints"))) for path in (full, part)]
+    assert names[0] == names[1] and names[0], names
+    final = [checkpoint.load(os.path.join(path, "checkpoints", names[0][-1])) for path in (full, part)]
+    for key in ("agent", "env", "test_env", "rng"):
+        assert_same(final[0][key], final[1][key], key)
+
+
 def assert_same(a, b, where="state"):
     """Assert recursive exact equality of checkpoint contents (tensors, arrays, lists, dicts)."""
     if isinstance(a, dict):

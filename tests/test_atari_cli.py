@@ -7,11 +7,10 @@ import os
 
 import pytest
 
-from tonic_trl import checkpoint
 from tonic_trl.play import main as play_main
 from tonic_trl.train import main
 
-from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+from helpers import assert_same_checkpoints, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 
 pytestmark = [pytest.mark.skipif(importlib.util.find_spec("ale_py") is None, reason="needs ale-py (the atari extra)"),
               pytest.mark.usefixtures("in_tmp_path")]
@@ -45,10 +44,6 @@ def test_a_pixel_run_checkpoints_resumes_exactly_and_plays_a_video(agent):
     assert main(["--path", part, "--trainer", trainer(300)]) == 0  # (a test at 200 before the last save)
     assert without_time(read_log(part)) == without_time(read_log(full))
     assert len(read_log(full)) == 3
-    names = [sorted(os.listdir(os.path.join(path, "checkpoints"))) for path in (full, part)]
-    assert names[0] == names[1] and names[0], names
-    final = [checkpoint.load(os.path.join(path, "checkpoints", names[0][-1])) for path in (full, part)]
-    for key in ("agent", "env", "test_env", "rng"):
-        assert_same(final[0][key], final[1][key], key)
+    assert_same_checkpoints(full, part)
     assert play_main(["--path", part, "--video", "pong.mp4"]) == 0
     assert os.path.getsize("pong.mp4") > 1000

@@ -14,13 +14,13 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch.nn import functional
 
-from tonic_trl import agents, checkpoint, models, replays
+from tonic_trl import agents, models, replays
 from tonic_trl.agents.drqv2 import LinearSchedule, ScheduledNormalActionNoise, default_model, random_shift
 from tonic_trl.envs.pixels import build_images, image_transforms
 from tonic_trl.play import main as play_main
 from tonic_trl.train import main
 
-from helpers import assert_same, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
+from helpers import assert_same_checkpoints, in_tmp_path, one_thread, read_log, without_time  # noqa: F401 (fixtures)
 
 
 class Dot(gymnasium.Env):
@@ -312,11 +312,7 @@ def test_a_cli_run_checkpoints_resumes_exactly_and_plays_a_video():
     rows = read_log(full)
     assert without_time(read_log(part)) == without_time(rows) and len(rows) == 3
     assert float(rows[-1]["critic/loss"]) > 0 and rows[0]["critic/loss"] != rows[-1]["critic/loss"]
-    names = [sorted(os.listdir(os.path.join(path, "checkpoints"))) for path in (full, part)]
-    assert names[0] == names[1] and names[0], names
-    final = [checkpoint.load(os.path.join(path, "checkpoints", names[0][-1])) for path in (full, part)]
-    for key in ("agent", "env", "test_env", "rng"):
-        assert_same(final[0][key], final[1][key], key)
+    assert_same_checkpoints(full, part)
     assert play_main(["--path", part, "--video", "dot.mp4"]) == 0
     assert os.path.getsize("dot.mp4") > 1000
 
