@@ -20,9 +20,6 @@ def default_loss(actor, critic):
 class D4PG(ddpg.DDPG):
     """Cross-entropy to the projected target distribution; the actor maximizes the mean."""
 
-    def __init__(self, model=None, replay=None, exploration=None, loss=None, actor_optimizer=None,
-                 critic_optimizer=None, delay_steps=1, **options):
+    def __init__(self, model=None, replay=None, loss=None, **options):  # the rest as DDPG's
         replay = replays.Buffer(return_steps=5) if replay is None else replay  # 5-step returns
-        super().__init__(model=model or default_model, replay=replay,
-                         exploration=exploration, loss=loss or default_loss, actor_optimizer=actor_optimizer,
-                         critic_optimizer=critic_optimizer, delay_steps=delay_steps, **options)
+        super().__init__(model=model or default_model, replay=replay, loss=loss or default_loss, **options)

@@ -20,9 +20,6 @@ class TD4(td3.TD3):
     """Per sample, the target distribution of the target critic with the lower mean trains
     both critics; the actor maximizes critic 1's mean; delay 2 as TD3."""
 
-    def __init__(self, model=None, replay=None, exploration=None, loss=None, actor_optimizer=None,
-                 critic_optimizer=None, delay_steps=2, **options):
+    def __init__(self, model=None, replay=None, loss=None, **options):  # the rest as TD3's
         replay = replays.Buffer(return_steps=5) if replay is None else replay  # 5-step returns
-        super().__init__(model=model or default_model, replay=replay,
-                         exploration=exploration, loss=loss or default_loss, actor_optimizer=actor_optimizer,
-                         critic_optimizer=critic_optimizer, delay_steps=delay_steps, **options)
+        super().__init__(model=model or default_model, replay=replay, loss=loss or default_loss, **options)

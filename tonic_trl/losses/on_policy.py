@@ -70,15 +70,8 @@ class OnPolicyLoss(ActorCriticLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        action: NestedKey = "action"
-        advantage: NestedKey = "advantage"
+    class _AcceptedKeys(A2CLoss._AcceptedKeys):  # TorchRL's, with the log-prob key named
         sample_log_prob: NestedKey = "action_log_prob"
-        value: NestedKey = "state_value"
-        value_target: NestedKey = "value_target"
-        reward: NestedKey = "reward"
-        done: NestedKey = "done"
-        terminated: NestedKey = "terminated"
 
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.GAE
