@@ -29,7 +29,9 @@ second (a stopped process uses none); the wall clock counts the other run's turn
 
 With `--other CHECKOUT` each round also runs tonic_trl from that checkout (its folder on
 PYTHONPATH) after ours, and reports ours/other per round: a paired A/B of two versions of
-tonic_trl next to Tonic; `--skip-tonic` leaves Tonic out of the rounds.
+tonic_trl next to Tonic; `--layer-off` runs ours once more with the fast layer off
+(`TONIC_TRL_FAST=0`) and reports on/off per round, what the layer buys on each agent;
+`--skip-tonic` leaves Tonic out of the rounds.
 
 Both libraries also log the process's CPU time per epoch (`train/cpu_seconds`, through
 a `--before_training` snippet that only observes the logger), so each run gives env steps
@@ -122,14 +124,14 @@ def window_speed(log_path, start, end):
                  for key in ("train/seconds", "train/cpu_seconds"))
 
 
-def launch(library, agent, source, work, checkout=None, sliced=False):
+def launch(library, agent, source, work, checkout=None, sliced=False, layer_off=False):
     """Starts one run of `library` ("tonic" or "ours"; with `checkout`, tonic_trl from that
-    folder): (process, its log's path)."""
-    folder = os.path.join(work, library if checkout is None else "other")
+    folder; with `layer_off`, ours without the fast layer): (process, its log's path)."""
+    folder = os.path.join(work, "other" if checkout else "off" if layer_off else library)
     name = f"Tonic-{agent}" if library == "tonic" else agent
     shutil.rmtree(os.path.join(folder, ENVIRONMENT, name), ignore_errors=True)
     os.makedirs(folder, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", **({"TONIC_TRL_FAST": "0"} if layer_off else {}))
     if checkout is not None:
         env["PYTHONPATH"] = os.pathsep.join([os.path.abspath(checkout), *filter(None, [env.get("PYTHONPATH")])])
     with open(os.path.join(folder, f"{agent}.out"), "w") as output:
@@ -138,9 +140,9 @@ def launch(library, agent, source, work, checkout=None, sliced=False):
     return process, os.path.join(folder, ENVIRONMENT, name, "0", "log.csv")
 
 
-def run(library, agent, source, work, checkout=None):
+def run(library, agent, source, work, checkout=None, layer_off=False):
     """One run, alone: its window's (steps per wall-clock second, steps per CPU second)."""
-    process, log_path = launch(library, agent, source, work, checkout)
+    process, log_path = launch(library, agent, source, work, checkout, layer_off=layer_off)
     if process.wait():
         raise RuntimeError(f"{library} {agent} failed (exit {process.returncode}), see {log_path}")
     _, _, start, end = schedule(agent)
@@ -190,18 +192,19 @@ def main(argv=None):
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--work", default=os.path.join("benchmark", "runs", "speed_walker"))
     parser.add_argument("--other", help="another tonic_trl checkout, run after ours in each round")
-    parser.add_argument("--skip-tonic", action="store_true", help="run only ours (and --other)")
+    parser.add_argument("--layer-off", action="store_true", help="also ours with the fast layer off, after ours")
+    parser.add_argument("--skip-tonic", action="store_true", help="run only ours (and --other, --layer-off)")
     parser.add_argument("--slices", type=float, metavar="SECONDS",
                         help="run each round's two libraries in turns of SECONDS (CPU-time speeds only)")
     args = parser.parse_args(argv)
-    if args.slices is not None and (args.other or args.skip_tonic or args.slices <= 0):
-        parser.error("--slices takes a positive number of seconds, and neither --other nor --skip-tonic")
+    if args.slices is not None and (args.other or args.layer_off or args.skip_tonic or args.slices <= 0):
+        parser.error("--slices takes a positive number of seconds, and none of --other, --layer-off, --skip-tonic")
     source, work = os.path.abspath(args.source), os.path.abspath(args.work)
     print(f"# {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, {ENVIRONMENT}, one thread, "
-          f"{args.rounds} rounds (Tonic, ours{', other' if args.other else ''}), env steps/s over each agent's window", flush=True)
-    summary, paired = [], []
+          f"{args.rounds} rounds (Tonic, ours{', other' if args.other else ''}{', layer off' if args.layer_off else ''}), env steps/s over each agent's window", flush=True)
+    summary, paired, layer = [], [], []
     for agent in args.agents:
-        wall, cpu, other_wall, other_cpu = [], [], [], []
+        wall, cpu, other_wall, other_cpu, off_wall, off_cpu = [], [], [], [], [], []
         for round_index in range(args.rounds):
             if args.slices:
                 tonic, ours = run_sliced(agent, source, work, args.slices, tonic_first=round_index % 2 == 0)
@@ -221,12 +224,19 @@ def main(argv=None):
                 other_wall.append(ours[0] / other[0])
                 other_cpu.append(ours[1] / other[1])
                 line += f" | other {other[0]:6.1f}, {other[1]:6.1f}, ours/other {other_wall[-1]:5.3f}, {other_cpu[-1]:5.3f}"
+            if args.layer_off:
+                off = run("ours", agent, source, work, layer_off=True)
+                off_wall.append(ours[0] / off[0])
+                off_cpu.append(ours[1] / off[1])
+                line += f" | layer off {off[0]:6.1f}, {off[1]:6.1f}, on/off {off_wall[-1]:5.3f}, {off_cpu[-1]:5.3f}"
             print(line, flush=True)
         if cpu:
             summary.append((agent, wall, cpu))
         if other_wall:
             paired.append((agent, other_wall, other_cpu))
-    for title, rows in (("ours/Tonic", summary), (f"ours/other ({args.other})", paired)):
+        if off_wall:
+            layer.append((agent, off_wall, off_cpu))
+    for title, rows in (("ours/Tonic", summary), (f"ours/other ({args.other})", paired), ("layer on/off", layer)):
         if not rows:
             continue
         if args.slices:  # (CPU time only)
