@@ -11,6 +11,8 @@
   transforms run cheaper equivalents of their step: `ActionRescale`'s clip and affine map in
   two torch calls, `Timeouts`' count and limit checks in numpy on the tensors' memory, which
   skip the flags' arithmetic on the usual step (no limit, no truncation: no flag changes).
+  Where the action goes straight to the numpy core, the core's own flag arrays serve those
+  checks and the test for a reset, without reading the flags' tensors back.
   Any other transform is called as TorchRL calls it; over any other base env, or for a root
   with partial steps ("_step") or preset outputs ("next"), every call is TorchRL's own.
 Resets are TorchRL's own. `tests/test_env_identity.py` checks the outputs against the
@@ -97,13 +99,16 @@ class _Rescale:
 
 class _Count:
     """`Timeouts`' step call, in numpy on CPU tensors; the flags change only where a count reaches
-    the limit or the env truncated (then the readable formula runs)."""
+    the limit or the env truncated (then the readable formula runs, and `rewrote` is set).
+    `truncated`: the core's numpy flags behind next_tensordict's, where the caller has them."""
 
     def __init__(self, transform):
         self.transform = transform
         self.last, self.last_array = None, None  # the counts written last, and their numpy view
+        self.rewrote = True
 
-    def __call__(self, tensordict, next_tensordict):
+    def __call__(self, tensordict, next_tensordict, truncated=None):
+        self.rewrote = True
         transform = self.transform
         count = _root(tensordict)["step_count"]
         array = self.last_array if count is self.last else _numpy(count)
@@ -116,14 +121,17 @@ class _Count:
         self.last_array = array
         limit = transform.max_steps
         if limit is None:
+            self.rewrote = False
             return next_tensordict
-        truncated = _numpy(_root(next_tensordict)["truncated"])
+        if truncated is None:
+            truncated = _numpy(_root(next_tensordict)["truncated"])
         if truncated is not None:
             if array.size == 1:  # one env: Python scalars (a numpy reduction costs more)
                 usual = array.item() < limit and not truncated.item()
             else:
                 usual = not (np.count_nonzero(array >= limit) or np.count_nonzero(truncated))
             if usual:
+                self.rewrote = False
                 return next_tensordict
         timeout = count >= limit
         terminated = next_tensordict.get("terminated")
@@ -200,16 +208,23 @@ class LeanTransformedEnv(TonicTransformedEnv):
         super().empty_cache()
 
     def _lean_step(self, parts, tensordict):
-        """TransformedEnv._step's calls. Instead of its shallow copy of the root, the entries that
-        the inverse calls write (their `in_keys_inv`) are put back afterwards."""
+        """TransformedEnv._step's calls: (next root, its "done" as a numpy array where the lean
+        step has it, else None). Instead of TransformedEnv's shallow copy of the root, the entries
+        that the inverse calls write (their `in_keys_inv`) are put back afterwards."""
         root = _root(tensordict)
         if parts.rescale is not None:
             action = parts.rescale.array(root[parts.rescale.key])
             if action is not None:
-                next_tensordict = parts.base._outputs(parts.base.workers.step(action))
+                result = parts.base.workers.step(action)  # (observations, rewards, terminated, truncated, done)
+                next_tensordict = parts.base._outputs(result)
+                rewrote = False
                 for outward in parts.outward:
-                    next_tensordict = outward(tensordict, next_tensordict)
-                return next_tensordict
+                    if type(outward) is _Count:
+                        next_tensordict = outward(tensordict, next_tensordict, result[3])
+                        rewrote = rewrote or outward.rewrote
+                    else:
+                        next_tensordict = outward(tensordict, next_tensordict)
+                return next_tensordict, None if rewrote else result[4]
         saved = [(key, root.get(key)) for key in parts.written]
         try:
             for inverse in parts.inverse:
@@ -223,7 +238,7 @@ class LeanTransformedEnv(TonicTransformedEnv):
                     tensordict.pop(key, None)
                 else:
                     _set(tensordict, key, value)
-        return next_tensordict
+        return next_tensordict, None
 
     def _lean(self, tensordict):
         """The parts where the lean step applies to this root, else None."""
@@ -235,20 +250,20 @@ class LeanTransformedEnv(TonicTransformedEnv):
 
     def _step(self, tensordict):
         parts = self._lean(tensordict)
-        return super()._step(tensordict) if parts is None else self._lean_step(parts, tensordict)
+        return super()._step(tensordict) if parts is None else self._lean_step(parts, tensordict)[0]
 
     def step(self, tensordict):
         parts = self._lean(tensordict)
         if parts is None:
             return super().step(tensordict)
-        _set(tensordict, "next", self._lean_step(parts, tensordict))
+        _set(tensordict, "next", self._lean_step(parts, tensordict)[0])
         return tensordict
 
     def _step_and_maybe_reset(self, tensordict):
         parts = self._lean(tensordict)
         if parts is None:
             return super()._step_and_maybe_reset(tensordict)
-        next_tensordict = self._lean_step(parts, tensordict)
+        next_tensordict, done = self._lean_step(parts, tensordict)
         _set(tensordict, "next", next_tensordict)
         following = {key: value for key, value in _root(tensordict).items() if key not in _NOT_CARRIED}
         outputs = _root(next_tensordict)
@@ -256,7 +271,7 @@ class LeanTransformedEnv(TonicTransformedEnv):
             value = outputs[key]
             following[key] = value if isinstance(value, torch.Tensor) else value.copy()
         following = TensorDict._new_unsafe(following, batch_size=parts.batch_size)
-        if _any(outputs["done"]):
+        if np.count_nonzero(done) if done is not None else _any(outputs["done"]):
             following = self.maybe_reset(following)
         return tensordict, following
 
