@@ -27,6 +27,7 @@ SUITES = {
     "fast-layer": (["-m", "benchmark.speed_fast_layer"],
                    "what each trick of the fast layer buys, in one process (results/fast_layer.md)"),
     "threads": (["benchmark/threads.py"], "K runs at once: torch threads, SB3, Tonic (results/threads.md)"),
+    "atari": (["benchmark/speed_atari.py"], "PPO on Atari against CleanRL's ppo_atari.py (results/speed_atari.md)"),
 }
 
 
