@@ -46,14 +46,13 @@ def no_weight_gradients(module):
             parameter.requires_grad_(True)
 
 
-_DISTANCES = {"l2": lambda errors: errors.square(), "l1": lambda errors: errors.abs(),
-              "smooth_l1": lambda errors: functional.smooth_l1_loss(errors, torch.zeros_like(errors),
-                                                                    reduction="none")}
+# TorchRL's `distance_loss` names, for the critics of every loss: rho(input, target, reduction).
+DISTANCES = {"l2": functional.mse_loss, "l1": functional.l1_loss, "smooth_l1": functional.smooth_l1_loss}
 
 
 def distance(errors, loss_function):
-    """rho(Q - y) per sample: TorchRL's `distance_loss` functions ("l2", "l1", "smooth_l1") of the errors."""
-    return _DISTANCES[loss_function](errors)
+    """rho(Q - y) per sample, of the errors Q - y."""
+    return DISTANCES[loss_function](errors, torch.zeros_like(errors), reduction="none")
 
 
 _REDUCTIONS = ("mean", "sum", "none")
@@ -142,8 +141,8 @@ class OffPolicyLoss(ActorCriticLoss):
                  target_actor=True, *, target_qvalue=True, loss_function="l2", reduction="mean", priority_key=None,
                  use_prioritized_weights="auto"):
         super().__init__()
-        if loss_function not in _DISTANCES:
-            raise ValueError(f"loss_function must be one of {', '.join(_DISTANCES)}, not {loss_function!r}")
+        if loss_function not in DISTANCES:
+            raise ValueError(f"loss_function must be one of {', '.join(DISTANCES)}, not {loss_function!r}")
         reduction = "mean" if reduction is None else reduction
         if reduction not in _REDUCTIONS:
             raise ValueError(f"reduction must be one of {', '.join(_REDUCTIONS)}, not {reduction!r}")

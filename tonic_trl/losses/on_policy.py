@@ -9,15 +9,14 @@ from torch.nn import functional
 from torchrl.objectives import A2CLoss, ValueEstimators
 from torchrl.objectives.utils import dispatch_value_estimator
 
-from tonic_trl.losses.common import ActorCriticLoss
+from tonic_trl.losses.common import DISTANCES, ActorCriticLoss
 from tonic_trl.losses.reading import categorical, distribution, entropy, gaussian, log_prob, shaped
 
-_VALUE_REGRESSIONS = {"l2": functional.mse_loss, "l1": functional.l1_loss, "smooth_l1": functional.smooth_l1_loss}
 _BATCH_REDUCTIONS = {"mean": torch.mean, "sum": torch.sum}
 
 
 def value_regression(values, returns, distance=functional.mse_loss, reduction="mean"):
-    """Tonic's VRegression, mean((V(s) - G)^2); TorchRL's other distances (`_VALUE_REGRESSIONS`)
+    """Tonic's VRegression, mean((V(s) - G)^2); TorchRL's other distances (`common.DISTANCES`)
     and the sum over the batch on request."""
     return distance(values, returns, reduction=reduction)
 
@@ -85,9 +84,9 @@ class OnPolicyLoss(ActorCriticLoss):
         self.entropy_bonus = bool(entropy_bonus)
         self.entropy_coeff = float(entropy_coeff or 0.0) if entropy_bonus else 0.0
         self.critic_coeff = 1.0 if critic_coeff is None else float(critic_coeff)
-        if loss_critic_type not in _VALUE_REGRESSIONS:
-            raise ValueError(f"loss_critic_type must be one of {sorted(_VALUE_REGRESSIONS)}, not {loss_critic_type!r}")
-        self.loss_critic_type, self._distance = loss_critic_type, _VALUE_REGRESSIONS[loss_critic_type]
+        if loss_critic_type not in DISTANCES:
+            raise ValueError(f"loss_critic_type must be one of {sorted(DISTANCES)}, not {loss_critic_type!r}")
+        self.loss_critic_type, self._distance = loss_critic_type, DISTANCES[loss_critic_type]
         self.normalize_advantage = bool(normalize_advantage)
         self.reduction = "mean" if reduction is None else reduction
         if self.reduction not in _BATCH_REDUCTIONS:
