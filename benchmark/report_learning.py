@@ -329,11 +329,44 @@ def discrete_page():
     return "\n".join(wrap(lines)) + "\n"
 
 
+PIXEL_COLUMNS = ("critic/loss", "critic/q1", "actor/loss", "train/episode_score/mean", "test/episode_score/mean")
+
+
+def pixels_page():
+    drq = Runs("cartpole-balance", "DrQv2-cpu-2k")
+    lines = header("Learning from pixels", "learning_pixels", [
+        "DrQ-v2 (Yarats et al. 2021) on DeepMind Control from 84 x 84 pixels (3 RGB frames, action "
+        "repeat 2), through `python -m benchmark.learn_pixels`. A step is an agent step (2 frames). On "
+        "this project's CPU host MuJoCo renders through Mesa's software EGL at about 0.2 s a frame, so the "
+        "run below is a short CPU run with a cut budget (batch 32, updates and the std schedule from "
+        "step 500, a 2,000-step replay, one test episode per epoch): it shows the losses and values "
+        "moving, not the paper's learning, whose cartpole-balance curve needs some 100,000 frames. The "
+        "GPU command sized for a few minutes is in `benchmark/learn_pixels.py`; no device has run it "
+        "yet. It ran on the AMD EPYC Zen 1 guest (2.0 GHz) at nice 19 beside timing runs. Atari PPO and "
+        "DQN runs against CleanRL are not recorded yet.", "",
+        "    OMP_NUM_THREADS=1 nice -n 19 python -m benchmark.learn_pixels --task cartpole-balance --steps 2000 "
+        "--device cpu --batch-size 32 --seed-steps 500 --schedule-steps 2000 --replay-size 2000 --epoch-steps "
+        "500 --test-episodes 1 --name cpu-2k"])
+    lines += table([drq]) + [""] + drq.config_lines() + [""]
+    for seed in drq.seeds:
+        columns = {name: drq.column(seed, name) for name in ("train/steps", "train/seconds", *PIXEL_COLUMNS)}
+        lines += [f"### cartpole-balance, DrQv2-cpu-2k, seed {seed}: each epoch's means", "",
+                  "| steps | seconds | " + " | ".join(PIXEL_COLUMNS) + " |", "|---:|---:|" + "---:|" * len(PIXEL_COLUMNS)]
+        for index, step in enumerate(columns["train/steps"]):
+            cells = " | ".join(number(columns[name][index]) for name in PIXEL_COLUMNS)
+            lines.append(f"| {int(step):,} | {columns['train/seconds'][index]:,.0f} | {cells} |")
+        critic, q, test = (columns[name] for name in ("critic/loss", "critic/q1", "test/episode_score/mean"))
+        lines += ["", claim(True, f"From the first epoch to the last the critic's loss went from {number(critic[0])} "
+                  f"to {number(critic[-1])} and its Q from {number(q[0])} to {number(q[-1])}, while the test "
+                  f"score went from {number(test[0])} (the initial actor) to {number(test[-1])}."), ""]
+    return "\n".join(wrap(lines)) + "\n"
+
+
 # Which page reads each shipped run folder (the rest: the sweep's basic agents on Pendulum-v1).
 PAGE_OF = {"InvertedPendulum-v5": "learning_on_policy", "CartPole-v1": "learning_discrete",
            "LunarLander-v3": "learning_discrete", "PointMaze_UMazeDense-v3": "learning_discrete",
            "InvertedDoublePendulum-v5": "parity", "Walker2d-v5": "parity", "HalfCheetah-v5": "parity",
-           "cartpole-swingup": "learning_off_policy"}
+           "cartpole-swingup": "learning_off_policy", "cartpole-balance": "learning_pixels"}
 PAGE_OF_RUN = {("Pendulum-v1", system): "learning_off_policy" for system in ("DDPG", "TD3", "D4PG", "TD4")}
 PAGE_OF_RUN.update({("Pendulum-v1", system): "learning_sac_mpo" for system in ("SAC", "SAC-auto", "MPO")})
 PAGE_OF_RUN.update({("Pendulum-v1", "DecQN"): "learning_discrete", ("cartpole-swingup", "MPO"): "learning_sac_mpo",
@@ -369,4 +402,5 @@ def baselines_page():
 
 
 PAGES = {"learning_on_policy": on_policy_page, "learning_off_policy": off_policy_page,
-         "learning_sac_mpo": sac_mpo_page, "learning_discrete": discrete_page, "baselines": baselines_page}
+         "learning_sac_mpo": sac_mpo_page, "learning_discrete": discrete_page, "learning_pixels": pixels_page,
+         "baselines": baselines_page}
