@@ -27,7 +27,8 @@ from tonic_trl.fast import update as fast_update
 from tonic_trl.trainer import _FiniteActions
 
 OBSERVATION, ACTION, BATCH, ITERATIONS = 17, 6, 256, 50
-VARIANTS = {"on": (True, ()), "off": (False, ()), "without-calls": (True, ("calls",))}
+VARIANTS = {"on": (True, ()), "off": (False, ()), "without-calls": (True, ("calls",)),
+            "without-adam": (True, ("adam",))}
 
 
 def switched(variant):

@@ -39,9 +39,9 @@ Systems:
 - tonic_trl-other (with `--other PATH`): the tonic_trl system run from another checkout,
   e.g. an older commit's (`git worktree add /tmp/520db25 520db25`), for paired before/after
   ratios.
-- tonic_trl-fast-off, tonic_trl-without-calls: the tonic_trl system
+- tonic_trl-fast-off, tonic_trl-without-calls, tonic_trl-without-adam: the tonic_trl system
   with the fast layer off (`TONIC_TRL_FAST=0`), or without one of its tricks
-  (`TONIC_TRL_FAST_WITHOUT=calls`), for the A/B of what the layer and each trick buy.
+  (`TONIC_TRL_FAST_WITHOUT=calls` / `adam`), for the A/B of what the layer and each trick buy.
   The per-round CPU-time ratios of each tonic_trl variant to tonic_trl are printed after the table.
 """
 
@@ -448,7 +448,7 @@ SYSTEMS = {
 
 LAYER = {"tonic_trl-fast-off": {"TONIC_TRL_FAST": "0"},  # the tonic_trl system, the fast layer off or in part
          "tonic_trl-without-calls": {"TONIC_TRL_FAST_WITHOUT": "calls"},
-}
+         "tonic_trl-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"}}
 
 
 def measure(algorithm, system, threads, other=None, window=None):

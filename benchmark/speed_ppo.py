@@ -18,7 +18,7 @@ Systems (all on one thread, torch.set_num_threads(1)):
 
 - tonic_trl-80-other (with `--other PATH`): tonic_trl-80 run from another checkout (e.g. the
   code before a change), for paired before/after ratios.
-- tonic_trl-80-fast-off, tonic_trl-80-without-{calls,collector,env}: tonic_trl-80 with
+- tonic_trl-80-fast-off, tonic_trl-80-without-{calls,adam,collector,env}: tonic_trl-80 with
   the fast layer off (`TONIC_TRL_FAST=0`) or without one of its tricks
   (`TONIC_TRL_FAST_WITHOUT=calls` ...): what the layer and each trick buy.
 
@@ -43,6 +43,7 @@ SYSTEMS = ("tonic_trl", "tonic_trl-80", "sb3", "pure_torch")
 OTHER = "tonic_trl-80-other"  # tonic_trl-80 run from the checkout given with --other
 LAYER = {"tonic_trl-80-fast-off": {"TONIC_TRL_FAST": "0"},  # tonic_trl-80, the fast layer off or in part
          "tonic_trl-80-without-calls": {"TONIC_TRL_FAST_WITHOUT": "calls"},
+         "tonic_trl-80-without-adam": {"TONIC_TRL_FAST_WITHOUT": "adam"},
          "tonic_trl-80-without-collector": {"TONIC_TRL_FAST_WITHOUT": "collector"},
          "tonic_trl-80-without-env": {"TONIC_TRL_FAST_WITHOUT": "env"}}
 

@@ -265,6 +265,55 @@ def test_d4pg_actor_maximizes_the_expected_value():
     assert torch.allclose(value, -(torch.softmax(logits, -1) * loss.support).sum(-1).mean())
 
 
+@pytest.mark.parametrize("broken", [False, True])
+def test_lean_adam_equals_torch_adam_and_resumes(broken, monkeypatch):
+    """The fast layer's lean Adam step gives torch's fused Adam's parameters bit for bit; a lean
+    step given its moment estimates swapped (the mutation check) does not."""
+    from tonic_trl.fast.adam import LeanAdam as Adam
+    if broken:
+        lean_path = Adam._lean_path
+
+        def swapped(self, closure):
+            lists = lean_path(self, closure)
+            return None if lists is None else (lists[0], lists[2], lists[1], lists[3])
+        monkeypatch.setattr(Adam, "_lean_path", swapped)
+    generator = torch.Generator().manual_seed(0)
+    parameters = [[nn.Parameter(torch.randn(4, 3, generator=generator)), nn.Parameter(torch.zeros(3))]]
+    parameters.append([nn.Parameter(parameter.detach().clone()) for parameter in parameters[0]])
+    reference, lean = torch.optim.Adam(parameters[0], lr=0.1, fused=True), Adam(parameters[1], lr=0.1)
+    for step in range(6):
+        if step == 3:  # a checkpoint round trip in the middle
+            lean.load_state_dict(copy.deepcopy(lean.state_dict()))
+        for group in parameters:
+            for parameter in group:
+                parameter.grad = torch.full_like(parameter, float(step + 1)) * parameter.detach().sign()
+        reference.step()
+        lean.step()
+        if broken and step >= 1:  # from the second step on, the lean path (the first creates the state)
+            assert not all(torch.equal(a, b) for a, b in zip(*parameters))
+            return
+        for a, b in zip(*parameters):
+            assert torch.equal(a, b)
+    assert lean._state_lists is not None  # the lean path did run
+
+
+def test_lean_adam_runs_step_hooks_and_zero_grad_clears():
+    from tonic_trl.fast.adam import LeanAdam as Adam
+    parameter = nn.Parameter(torch.ones(3))
+    lean, calls = Adam([parameter], lr=0.1), []
+    for _ in range(2):  # the second step takes the lean path
+        parameter.grad = torch.ones(3)
+        lean.step()
+    handle = lean.register_step_pre_hook(lambda *_: calls.append("pre"))
+    lean.register_step_post_hook(lambda *_: calls.append("post"))
+    parameter.grad = torch.ones(3)
+    lean.step()
+    assert calls == ["pre", "post"]
+    handle.remove()
+    lean.zero_grad()
+    assert parameter.grad is None
+
+
 # ---------------------------------------------------------------------------
 # 4. Agents: TD3's delay, smoke runs, determinism, exact resume
 

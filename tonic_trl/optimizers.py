@@ -2,10 +2,16 @@
 
 import torch
 
+from tonic_trl import fast
+
 
 def adam(lr):
-    """The agents' default optimizer factory: parameters -> Adam(parameters, lr), fused."""
+    """The agents' default optimizer factory: parameters -> Adam(parameters, lr), fused; with the
+    fast layer, its lean step (`fast.adam.LeanAdam`, the same numbers)."""
     def build(parameters):
+        if fast.uses("adam"):
+            from tonic_trl.fast.adam import LeanAdam
+            return LeanAdam(parameters, lr=lr)
         return Adam(parameters, lr=lr)
     return build
 

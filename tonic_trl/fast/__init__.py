@@ -43,7 +43,7 @@ class enabled:  # noqa: N801 (used like torch.set_grad_enabled: a call and a con
 
 
 # --- Which tricks: each module of the layer can be left out, for the benchmarks' A/B ----------
-_TRICKS = ("calls", "collector", "env")  # what TONIC_TRL_FAST_WITHOUT may name
+_TRICKS = ("calls", "adam", "collector", "env")  # what TONIC_TRL_FAST_WITHOUT may name
 _without = {name.strip() for name in os.environ.get("TONIC_TRL_FAST_WITHOUT", "").split(",") if name.strip()}
 if _without - set(_TRICKS):
     raise ValueError(f"TONIC_TRL_FAST_WITHOUT names {', '.join(sorted(_without - set(_TRICKS)))}: "
@@ -52,9 +52,9 @@ if _without - set(_TRICKS):
 
 def uses(trick):
     """Whether the fast layer is on and uses `trick` ("calls": flattened module calls in acting
-    and in the agents' updates; "collector": the lean rollout;
-    "env": the lean env step). `TONIC_TRL_FAST_WITHOUT=calls,env,...` (read at import) or a
-    `with without("env"):` block leaves the named ones out."""
+    and in the agents' updates; "adam": the lean fused Adam step; "collector": the lean rollout;
+    "env": the lean env step). `TONIC_TRL_FAST_WITHOUT=calls,adam,...` (read at import) or a
+    `with without("adam"):` block leaves the named ones out."""
     return _state["enabled"] and trick not in _without
 
 
