@@ -10,7 +10,7 @@ both ways. Each trick stays only while `benchmark/` shows it gains at least 3% e
 The switch: the environment variable `TONIC_TRL_FAST=0` (read at import), or
 `tonic_trl.fast.enabled(False)`, which sets it for the process and also works as a
 `with` block that restores the previous setting. The layer is consulted when objects are
-built (a collector, an env, an agent's update), so switch it before building them.
+built (a collector, an env, an optimizer, an agent's update), so switch it before building them.
 """
 
 import os
