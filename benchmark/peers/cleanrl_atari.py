@@ -111,7 +111,8 @@ def _env_info(infos, index):
     """Env `index`'s info dict out of a vector env's dict of masked arrays."""
     info = {}
     for key, value in infos.items():
-        if key.startswith("_") or not infos.get(f"_{key}", [True] * (index + 1))[index]:
+        mask = infos.get(f"_{key}")  # (1.x marks the envs an entry holds a value for)
+        if key.startswith("_") or (mask is not None and not mask[index]):
             continue
         info[key] = _env_info(value, index) if isinstance(value, dict) else value[index]
     return info

@@ -99,16 +99,14 @@ class _Rescale:
 
 class _Count:
     """`Timeouts`' step call, in numpy on CPU tensors; the flags change only where a count reaches
-    the limit or the env truncated (then the readable formula runs, and `rewrote` is set).
+    the limit or the env truncated (then the readable formula runs and sets new flag tensors).
     `truncated`: the core's numpy flags behind next_tensordict's, where the caller has them."""
 
     def __init__(self, transform):
         self.transform = transform
         self.last, self.last_array = None, None  # the counts written last, and their numpy view
-        self.rewrote = True
 
     def __call__(self, tensordict, next_tensordict, truncated=None):
-        self.rewrote = True
         transform = self.transform
         count = _root(tensordict)["step_count"]
         array = self.last_array if count is self.last else _numpy(count)
@@ -121,7 +119,6 @@ class _Count:
         self.last_array = array
         limit = transform.max_steps
         if limit is None:
-            self.rewrote = False
             return next_tensordict
         if truncated is None:
             truncated = _numpy(_root(next_tensordict)["truncated"])
@@ -131,7 +128,6 @@ class _Count:
             else:
                 usual = not (np.count_nonzero(array >= limit) or np.count_nonzero(truncated))
             if usual:
-                self.rewrote = False
                 return next_tensordict
         timeout = count >= limit
         terminated = next_tensordict.get("terminated")
@@ -217,14 +213,15 @@ class LeanTransformedEnv(TonicTransformedEnv):
             if action is not None:
                 result = parts.base.workers.step(action)  # (observations, rewards, terminated, truncated, done)
                 next_tensordict = parts.base._outputs(result)
-                rewrote = False
+                done = _root(next_tensordict)["done"]
                 for outward in parts.outward:
                     if type(outward) is _Count:
                         next_tensordict = outward(tensordict, next_tensordict, result[3])
-                        rewrote = rewrote or outward.rewrote
                     else:
                         next_tensordict = outward(tensordict, next_tensordict)
-                return next_tensordict, None if rewrote else result[4]
+                # Our transforms set new flag tensors where they change flags: the core's array
+                # is the done flag while its tensor is still the one written.
+                return next_tensordict, result[4] if _root(next_tensordict)["done"] is done else None
         saved = [(key, root.get(key)) for key in parts.written]
         try:
             for inverse in parts.inverse:
